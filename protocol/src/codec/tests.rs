@@ -1,0 +1,83 @@
+#![allow(clippy::unwrap_used)]
+
+use super::*;
+use crate::examples;
+
+#[test]
+fn every_f64_field_refuses_nan_and_infinities_naming_the_field() {
+    let mut checked = 0;
+    for msg in examples::variant_examples() {
+        let bytes = encode(&msg);
+        let (decoded, trace) = decode_traced(&bytes);
+        assert_eq!(decoded.as_ref(), Ok(&msg));
+        assert!(!trace.is_empty());
+        let prefix = format!("{}.", msg.kind());
+        for &(at, field) in &trace {
+            assert!(field.starts_with(&prefix), "{field} in a {}", msg.kind());
+            for bad in [f64::NAN, -f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+                let mut broken = bytes.clone();
+                broken[at..at + 8].copy_from_slice(&bad.to_le_bytes());
+                assert_eq!(
+                    decode(&broken),
+                    Err(DecodeError::NonFinite { field }),
+                    "{bad} at byte {at} ({field})"
+                );
+            }
+            checked += 1;
+        }
+    }
+    assert!(checked > 500, "{checked}");
+}
+
+#[test]
+fn f64_count_per_kind() {
+    // 4 legs × 10 + IMU 4.
+    let (_, trace) = decode_traced(&encode(&examples::sensor_readings().into()));
+    assert_eq!(trace.len(), 44);
+    // Chassis 7 + 3 + 3, 4 legs × 5 links × 7, two contacts × 6.
+    let (_, trace) = decode_traced(&encode(&examples::ground_truth().into()));
+    assert_eq!(trace.len(), 13 + 140 + 12);
+    // 4 legs × 12 + CoP 2 + roll, pitch.
+    let (_, trace) = decode_traced(&encode(&examples::sensing_state().into()));
+    assert_eq!(trace.len(), 52);
+}
+
+#[test]
+fn trace_names_distinguish_legs() {
+    let (_, trace) = decode_traced(&encode(&examples::sensor_readings().into()));
+    let names: Vec<&str> = trace.iter().map(|&(_, f)| f).collect();
+    assert_eq!(names[0], "sensor_readings.legs[0].joint_angles_rad");
+    assert_eq!(names[10], "sensor_readings.legs[1].joint_angles_rad");
+    assert_eq!(names[39], "sensor_readings.legs[3].spring_torsion_rad");
+    assert_eq!(names[43], "sensor_readings.imu.pitch_rate_rad_s");
+    let (_, trace) = decode_traced(&encode(&examples::ground_truth().into()));
+    assert!(trace
+        .iter()
+        .any(|&(_, f)| f == "ground_truth.legs[3].links[4].orientation_xyzw"));
+}
+
+#[test]
+fn tags_follow_declaration_order() {
+    for (i, p) in Phase::ALL.into_iter().enumerate() {
+        assert_eq!(usize::from(phase_tag(p)), i);
+    }
+    for (i, l) in LegId::ALL.into_iter().enumerate() {
+        assert_eq!(usize::from(leg_tag(l)), i);
+    }
+}
+
+#[test]
+fn length_field_counts_bytes_after_prefix() {
+    for msg in examples::variant_examples() {
+        let bytes = encode(&msg);
+        let declared = u32::from_le_bytes(bytes[8..12].try_into().unwrap());
+        assert_eq!(declared as usize, bytes.len() - FRAME_PREFIX_LEN);
+    }
+}
+
+#[test]
+fn sensor_readings_size_is_fixed() {
+    // prefix 12 + robot (1 + 7) + seq 8 + time 8 + 4 legs × 80 + IMU 32.
+    let bytes = encode(&examples::sensor_readings().into());
+    assert_eq!(bytes.len(), 12 + 8 + 16 + 320 + 32);
+}

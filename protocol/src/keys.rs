@@ -1,0 +1,454 @@
+//! Key expressions, declared once: every stream of a robot lives under `hwlv/<robot>/...`, so
+//! several robots can share one network.
+//!
+//! | key expression | message | nominal rate |
+//! | --- | --- | --- |
+//! | `hwlv/<robot>/plant/sensors` | [`SensorReadings`](crate::SensorReadings) | 1000 Hz |
+//! | `hwlv/<robot>/plant/truth` | [`GroundTruth`](crate::GroundTruth) | 1000 Hz |
+//! | `hwlv/<robot>/control/joint_targets` | [`JointTargets`](crate::JointTargets) | 1000 Hz |
+//! | `hwlv/<robot>/sensing/state` | [`SensingState`](crate::SensingState) | 1000 Hz |
+//! | `hwlv/<robot>/planner/leg_commands` | [`LegCommands`](crate::LegCommands) | 1000 Hz |
+//! | `hwlv/<robot>/planner/status` | [`PlannerStatus`](crate::PlannerStatus) | on change + 50 Hz |
+//! | `hwlv/<robot>/**` | everything (the logger) | |
+//! | `hwlv/<robot>/alive/<service>` | liveliness token of one service | |
+
+use std::fmt;
+use std::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+
+use crate::messages::{MessageKind, ParseNameError};
+
+/// First chunk of every key expression of this project.
+pub const KEY_ROOT: &str = "hwlv";
+
+/// Name of one robot: a single key chunk of 1 to [`RobotId::MAX_LEN`] characters, each
+/// in `[A-Za-z0-9_-]` (so it contains no `/`, `*`, `$`, `?` or `#` and can never widen a key
+/// expression).
+#[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub struct RobotId(String);
+
+/// Why a string is not a valid [`RobotId`].
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum RobotIdError {
+    /// The id is the empty string.
+    Empty,
+    /// The id has more than [`RobotId::MAX_LEN`] bytes.
+    TooLong {
+        /// Length of the rejected id, in bytes.
+        len: usize,
+    },
+    /// The id contains a character outside `[A-Za-z0-9_-]`.
+    BadChar {
+        /// The offending character.
+        ch: char,
+        /// Its byte offset in the rejected id.
+        index: usize,
+    },
+}
+
+impl fmt::Display for RobotIdError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Empty => write!(f, "robot id is empty"),
+            Self::TooLong { len } => write!(
+                f,
+                "robot id has {len} bytes, at most {} allowed",
+                RobotId::MAX_LEN
+            ),
+            Self::BadChar { ch, index } => write!(
+                f,
+                "robot id has the character {ch:?} at byte {index}; only [A-Za-z0-9_-] allowed"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for RobotIdError {}
+
+impl RobotId {
+    /// Largest id length, in bytes (= characters, ids are ASCII).
+    pub const MAX_LEN: usize = 64;
+
+    /// Validates `id`: non-empty, at most [`Self::MAX_LEN`] bytes, only `[A-Za-z0-9_-]`.
+    pub fn new(id: impl Into<String>) -> Result<Self, RobotIdError> {
+        let id = id.into();
+        Self::validate(&id)?;
+        Ok(Self(id))
+    }
+
+    /// Checks `id` without allocating; [`Self::new`] accepts exactly the strings this accepts.
+    pub fn validate(id: &str) -> Result<(), RobotIdError> {
+        if id.is_empty() {
+            return Err(RobotIdError::Empty);
+        }
+        if let Some((index, ch)) = id
+            .char_indices()
+            .find(|&(_, c)| !(c.is_ascii_alphanumeric() || c == '_' || c == '-'))
+        {
+            return Err(RobotIdError::BadChar { ch, index });
+        }
+        if id.len() > Self::MAX_LEN {
+            return Err(RobotIdError::TooLong { len: id.len() });
+        }
+        Ok(())
+    }
+
+    /// The id as a string slice.
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+impl fmt::Display for RobotId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl FromStr for RobotId {
+    type Err = RobotIdError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::new(s)
+    }
+}
+
+impl TryFrom<String> for RobotId {
+    type Error = RobotIdError;
+    fn try_from(s: String) -> Result<Self, Self::Error> {
+        Self::new(s)
+    }
+}
+
+impl TryFrom<&str> for RobotId {
+    type Error = RobotIdError;
+    fn try_from(s: &str) -> Result<Self, Self::Error> {
+        Self::new(s)
+    }
+}
+
+impl From<RobotId> for String {
+    fn from(id: RobotId) -> Self {
+        id.0
+    }
+}
+
+impl AsRef<str> for RobotId {
+    fn as_ref(&self) -> &str {
+        &self.0
+    }
+}
+
+/// `hwlv/<robot>/**`: every stream and token of one robot (what the logger subscribes to).
+pub fn all_key(robot: &RobotId) -> String {
+    format!("{KEY_ROOT}/{robot}/**")
+}
+
+/// `hwlv/<robot>/alive/<service>`: the liveliness token a running service declares.
+pub fn alive_key(robot: &RobotId, service: Service) -> String {
+    format!("{KEY_ROOT}/{robot}/alive/{}", service.as_str())
+}
+
+/// `hwlv/<robot>/alive/*`: matches the liveliness token of every service of one robot.
+pub fn alive_pattern(robot: &RobotId) -> String {
+    format!("{KEY_ROOT}/{robot}/alive/*")
+}
+
+/// Splits `hwlv/<robot>/<rest>` into a validated robot id and `<rest>`.
+fn split_robot_key(key: &str) -> Option<(RobotId, &str)> {
+    let rest = key.strip_prefix(KEY_ROOT)?.strip_prefix('/')?;
+    let (robot, rest) = rest.split_once('/')?;
+    Some((RobotId::new(robot).ok()?, rest))
+}
+
+/// One service of the robot software, the name in its liveliness key.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Service {
+    /// Steps the physics world; publishes sensor readings and ground truth.
+    Plant,
+    /// Turns spring deflections into forces, detects contacts and steps.
+    Sensing,
+    /// Turns tip-space leg commands into joint targets.
+    LegControl,
+    /// The gait sequence and the support optimiser.
+    Planner,
+    /// Records every stream.
+    Logger,
+}
+
+impl Service {
+    /// Every service, in declaration order.
+    pub const ALL: [Service; 5] = [
+        Service::Plant,
+        Service::Sensing,
+        Service::LegControl,
+        Service::Planner,
+        Service::Logger,
+    ];
+
+    /// The snake_case name used in keys: `plant`, `sensing`, `leg_control`, `planner`, `logger`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Service::Plant => "plant",
+            Service::Sensing => "sensing",
+            Service::LegControl => "leg_control",
+            Service::Planner => "planner",
+            Service::Logger => "logger",
+        }
+    }
+
+    /// This service's liveliness key for `robot` (same as [`alive_key`]).
+    pub fn alive_key(self, robot: &RobotId) -> String {
+        alive_key(robot, self)
+    }
+
+    /// Parses `hwlv/<robot>/alive/<service>`; `None` for any other key.
+    pub fn parse_alive_key(key: &str) -> Option<(RobotId, Service)> {
+        let (robot, rest) = split_robot_key(key)?;
+        let name = rest.strip_prefix("alive/")?;
+        let service = name.parse().ok()?;
+        Some((robot, service))
+    }
+}
+
+impl fmt::Display for Service {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for Service {
+    type Err = ParseNameError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Service::ALL
+            .into_iter()
+            .find(|v| v.as_str() == s)
+            .ok_or_else(|| ParseNameError::new("service", s))
+    }
+}
+
+/// One published stream: a key under `hwlv/<robot>/`, one message kind, one producer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stream {
+    /// `plant/sensors`: [`SensorReadings`](crate::SensorReadings), plant → sensing, leg control,
+    /// logger; 1000 Hz (one per plant tick of 1 ms).
+    PlantSensors,
+    /// `plant/truth`: [`GroundTruth`](crate::GroundTruth), plant → logger and tests only;
+    /// 1000 Hz.
+    PlantTruth,
+    /// `control/joint_targets`: [`JointTargets`](crate::JointTargets), leg control → plant,
+    /// logger; 1000 Hz.
+    JointTargets,
+    /// `sensing/state`: [`SensingState`](crate::SensingState), sensing → planner, leg control,
+    /// logger; 1000 Hz.
+    SensingState,
+    /// `planner/leg_commands`: [`LegCommands`](crate::LegCommands), planner → leg control,
+    /// logger; 1000 Hz in lockstep (the planner runs every tick).
+    LegCommands,
+    /// `planner/status`: [`PlannerStatus`](crate::PlannerStatus), planner → logger (and any
+    /// monitoring client); on every change plus a 50 Hz heartbeat.
+    PlannerStatus,
+}
+
+impl Stream {
+    /// Every stream, in data-flow order.
+    pub const ALL: [Stream; 6] = [
+        Stream::PlantSensors,
+        Stream::PlantTruth,
+        Stream::JointTargets,
+        Stream::SensingState,
+        Stream::LegCommands,
+        Stream::PlannerStatus,
+    ];
+
+    /// The key relative to `hwlv/<robot>/`, e.g. `plant/sensors`.
+    pub fn suffix(self) -> &'static str {
+        match self {
+            Stream::PlantSensors => "plant/sensors",
+            Stream::PlantTruth => "plant/truth",
+            Stream::JointTargets => "control/joint_targets",
+            Stream::SensingState => "sensing/state",
+            Stream::LegCommands => "planner/leg_commands",
+            Stream::PlannerStatus => "planner/status",
+        }
+    }
+
+    /// The full key expression, e.g. `hwlv/<robot>/plant/sensors`.
+    pub fn key(self, robot: &RobotId) -> String {
+        format!("{KEY_ROOT}/{robot}/{}", self.suffix())
+    }
+
+    /// `hwlv/*/<suffix>`: this stream of every robot.
+    pub fn any_robot_key(self) -> String {
+        format!("{KEY_ROOT}/*/{}", self.suffix())
+    }
+
+    /// The kind of message published on this stream.
+    pub fn kind(self) -> MessageKind {
+        match self {
+            Stream::PlantSensors => MessageKind::SensorReadings,
+            Stream::PlantTruth => MessageKind::GroundTruth,
+            Stream::JointTargets => MessageKind::JointTargets,
+            Stream::SensingState => MessageKind::SensingState,
+            Stream::LegCommands => MessageKind::LegCommands,
+            Stream::PlannerStatus => MessageKind::PlannerStatus,
+        }
+    }
+
+    /// The stream a message kind is published on (the inverse of [`Self::kind`]).
+    pub fn of_kind(kind: MessageKind) -> Stream {
+        match kind {
+            MessageKind::SensorReadings => Stream::PlantSensors,
+            MessageKind::GroundTruth => Stream::PlantTruth,
+            MessageKind::JointTargets => Stream::JointTargets,
+            MessageKind::SensingState => Stream::SensingState,
+            MessageKind::LegCommands => Stream::LegCommands,
+            MessageKind::PlannerStatus => Stream::PlannerStatus,
+        }
+    }
+
+    /// The service that publishes this stream.
+    pub fn producer(self) -> Service {
+        match self {
+            Stream::PlantSensors | Stream::PlantTruth => Service::Plant,
+            Stream::JointTargets => Service::LegControl,
+            Stream::SensingState => Service::Sensing,
+            Stream::LegCommands | Stream::PlannerStatus => Service::Planner,
+        }
+    }
+
+    /// Nominal publication rate, in Hz.
+    ///
+    /// 1000 Hz (one message per 1 ms plant tick) for every stream except
+    /// [`Stream::PlannerStatus`], which is published on every change of its content and
+    /// otherwise at 50 Hz (the value returned).
+    pub fn nominal_rate_hz(self) -> f64 {
+        match self {
+            Stream::PlannerStatus => 50.0,
+            _ => 1000.0,
+        }
+    }
+
+    /// `true` when the stream is also published whenever its content changes, on top of
+    /// [`Self::nominal_rate_hz`] (only [`Stream::PlannerStatus`]).
+    pub fn published_on_change(self) -> bool {
+        matches!(self, Stream::PlannerStatus)
+    }
+
+    /// Parses a full key `hwlv/<robot>/<suffix>`; `None` for an invalid robot id, an unknown
+    /// suffix, or a key expression with wildcards.
+    pub fn parse_key(key: &str) -> Option<(RobotId, Stream)> {
+        let (robot, rest) = split_robot_key(key)?;
+        let stream = Stream::ALL.into_iter().find(|s| s.suffix() == rest)?;
+        Some((robot, stream))
+    }
+}
+
+impl fmt::Display for Stream {
+    /// Writes the key suffix, e.g. `plant/sensors`.
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.suffix())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn robot() -> RobotId {
+        RobotId::new("hwlv-01_a").unwrap()
+    }
+
+    #[test]
+    fn robot_id_validation() {
+        assert!(RobotId::new("a").is_ok());
+        assert!(RobotId::new("A-z_09").is_ok());
+        assert!(RobotId::new("x".repeat(64)).is_ok());
+        assert_eq!(RobotId::new(""), Err(RobotIdError::Empty));
+        assert_eq!(
+            RobotId::new("x".repeat(65)),
+            Err(RobotIdError::TooLong { len: 65 })
+        );
+        for bad in ["a/b", "a*", "**", "a b", "$x", "a?", "a#", "é", "a.b"] {
+            let err = RobotId::new(bad).unwrap_err();
+            assert!(matches!(err, RobotIdError::BadChar { .. }), "{bad}: {err}");
+        }
+        let err = RobotId::new("ab/c").unwrap_err();
+        assert_eq!(err, RobotIdError::BadChar { ch: '/', index: 2 });
+        assert!(err.to_string().contains("'/'"), "{err}");
+    }
+
+    #[test]
+    fn robot_id_serde_validates() {
+        use serde::de::value::{Error, StrDeserializer};
+        use serde::de::IntoDeserializer;
+        let ok: StrDeserializer<'_, Error> = "r1".into_deserializer();
+        assert_eq!(RobotId::deserialize(ok).unwrap().as_str(), "r1");
+        let bad: StrDeserializer<'_, Error> = "r/1".into_deserializer();
+        assert!(RobotId::deserialize(bad).is_err());
+    }
+
+    #[test]
+    fn stream_keys() {
+        let r = robot();
+        let expected = [
+            "hwlv/hwlv-01_a/plant/sensors",
+            "hwlv/hwlv-01_a/plant/truth",
+            "hwlv/hwlv-01_a/control/joint_targets",
+            "hwlv/hwlv-01_a/sensing/state",
+            "hwlv/hwlv-01_a/planner/leg_commands",
+            "hwlv/hwlv-01_a/planner/status",
+        ];
+        for (s, e) in Stream::ALL.into_iter().zip(expected) {
+            assert_eq!(s.key(&r), e);
+            assert_eq!(Stream::parse_key(e), Some((r.clone(), s)));
+            assert_eq!(Stream::of_kind(s.kind()), s);
+            assert!(s.nominal_rate_hz() > 0.0);
+        }
+        assert_eq!(all_key(&r), "hwlv/hwlv-01_a/**");
+        assert_eq!(Stream::PlantSensors.any_robot_key(), "hwlv/*/plant/sensors");
+    }
+
+    #[test]
+    fn parse_key_rejects() {
+        for bad in [
+            "",
+            "hwlv",
+            "hwlv/",
+            "hwlv/r1",
+            "hwlv/r1/",
+            "hwlv//plant/sensors",
+            "hwlvx/r1/plant/sensors",
+            "other/r1/plant/sensors",
+            "hwlv/*/plant/sensors",
+            "hwlv/r1/plant/sensors/extra",
+            "hwlv/r1/plant",
+            "hwlv/r1/**",
+            "/hwlv/r1/plant/sensors",
+        ] {
+            assert_eq!(Stream::parse_key(bad), None, "{bad}");
+        }
+    }
+
+    #[test]
+    fn alive_keys() {
+        let r = robot();
+        assert_eq!(
+            alive_key(&r, Service::LegControl),
+            "hwlv/hwlv-01_a/alive/leg_control"
+        );
+        assert_eq!(alive_pattern(&r), "hwlv/hwlv-01_a/alive/*");
+        for s in Service::ALL {
+            let k = s.alive_key(&r);
+            assert_eq!(Service::parse_alive_key(&k), Some((r.clone(), s)));
+            assert_eq!(s.to_string().parse::<Service>().unwrap(), s);
+            assert_eq!(Stream::parse_key(&k), None);
+        }
+        assert_eq!(Service::parse_alive_key("hwlv/r/alive/unknown"), None);
+        assert_eq!(Service::parse_alive_key("hwlv/r/alive/plant/x"), None);
+    }
+}

@@ -1,0 +1,103 @@
+//! Runs the README's Python recipe (through `tests/decode_sensor_readings.py`) on the golden
+//! `SensorReadings` frame and checks that it reads exactly what the Rust decoder reads.
+//! Skipped, with a note, when `python3` is not installed.
+
+#![allow(clippy::unwrap_used)]
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use hwlv_protocol::*;
+
+mod common;
+
+/// `name value...` lines, as the Python script prints them.
+fn expected_lines(m: &SensorReadings) -> Vec<(String, Vec<String>)> {
+    let mut out = vec![
+        ("robot".to_owned(), vec![m.header.robot.to_string()]),
+        ("seq".to_owned(), vec![m.header.seq.to_string()]),
+        (
+            "sim_time_ns".to_owned(),
+            vec![m.header.sim_time_ns.to_string()],
+        ),
+    ];
+    let floats = |v: &[f64]| v.iter().map(|x| format!("{:e}", x)).collect::<Vec<_>>();
+    for (i, leg) in m.legs.iter().enumerate() {
+        let fields: [(&str, &[f64]); 6] = [
+            ("joint_angles_rad", &leg.joint_angles_rad),
+            ("joint_rates_rad_s", &leg.joint_rates_rad_s),
+            ("wheel_angle_rad", &[leg.wheel_angle_rad]),
+            ("wheel_rate_rad_s", &[leg.wheel_rate_rad_s]),
+            ("spring_extension_m", &[leg.spring_extension_m]),
+            ("spring_torsion_rad", &[leg.spring_torsion_rad]),
+        ];
+        for (name, values) in fields {
+            out.push((format!("legs[{i}].{name}"), floats(values)));
+        }
+    }
+    for (name, value) in [
+        ("roll_rad", m.imu.roll_rad),
+        ("pitch_rad", m.imu.pitch_rad),
+        ("roll_rate_rad_s", m.imu.roll_rate_rad_s),
+        ("pitch_rate_rad_s", m.imu.pitch_rate_rad_s),
+    ] {
+        out.push((format!("imu.{name}"), floats(&[value])));
+    }
+    out
+}
+
+#[test]
+fn python_recipe_decodes_the_golden_sensor_readings() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests");
+    let golden = dir.join("golden/sensor_readings.hex");
+    let output = match Command::new("python3")
+        .arg(dir.join("decode_sensor_readings.py"))
+        .arg(&golden)
+        .output()
+    {
+        Ok(output) => output,
+        Err(e) => {
+            println!("note: python3 not available ({e}); skipping the Python recipe test");
+            return;
+        }
+    };
+    assert!(
+        output.status.success(),
+        "python recipe failed: {}\n{}",
+        output.status,
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let stdout = String::from_utf8(output.stdout).unwrap();
+
+    let hex: String = std::fs::read_to_string(&golden)
+        .unwrap()
+        .split_whitespace()
+        .collect();
+    let bytes: Vec<u8> = (0..hex.len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(&hex[i..i + 2], 16).unwrap())
+        .collect();
+    let Ok(Message::SensorReadings(rust)) = decode(&bytes) else {
+        panic!("golden sensor_readings does not decode")
+    };
+    assert_eq!(rust, common::sensor_readings());
+
+    let expected = expected_lines(&rust);
+    let got: Vec<&str> = stdout.lines().collect();
+    assert_eq!(got.len(), expected.len(), "python printed:\n{stdout}");
+    for (line, (name, values)) in got.iter().zip(&expected) {
+        let mut words = line.split(' ');
+        assert_eq!(words.next(), Some(name.as_str()), "{line}");
+        let words: Vec<&str> = words.collect();
+        assert_eq!(words.len(), values.len(), "{line}");
+        for (w, v) in words.iter().zip(values) {
+            match (w.parse::<f64>(), v.parse::<f64>()) {
+                // Compare floats bit for bit (Python repr and Rust differ in notation only).
+                (Ok(a), Ok(b)) if name != "robot" => {
+                    assert_eq!(a.to_bits(), b.to_bits(), "{name}: python {w}, rust {v}")
+                }
+                _ => assert_eq!(w, v, "{name}"),
+            }
+        }
+    }
+}

@@ -1,0 +1,259 @@
+//! `hwlv bench`: measures the planner's solvers, the leg kinematics and the wire codec on this
+//! machine, in one run, and prints medians and tails.
+//!
+//! Every case times single calls (`Instant` around each), except the sub-microsecond ones, which
+//! time batches and divide. Results are wall-clock on whatever else the machine is doing: compare
+//! figures from one run.
+
+use std::hint::black_box;
+use std::io::Write;
+use std::time::Instant;
+
+use clap::Args;
+use serde::Serialize;
+
+use hwlv_protocol as proto;
+use hwlv_sim::{BoundsMode, Config, LegId, RobotModel};
+
+use crate::cli::CliError;
+use crate::planner::{max_push, optimise, plan_support, RedistributionProblem};
+
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// Timed samples per case.
+    #[arg(long, default_value_t = 2000)]
+    pub samples: usize,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Summary statistics of one case, microseconds.
+#[derive(Clone, Debug, Serialize)]
+pub struct CaseResult {
+    pub name: String,
+    pub samples: usize,
+    pub p50_us: f64,
+    pub p99_us: f64,
+    pub max_us: f64,
+    pub mean_us: f64,
+    /// The target the project holds this case to, if any.
+    pub target_us: Option<f64>,
+}
+
+impl CaseResult {
+    fn from_samples(name: &str, mut us: Vec<f64>, target_us: Option<f64>) -> CaseResult {
+        us.sort_by(f64::total_cmp);
+        let n = us.len().max(1);
+        let q = |p: f64| {
+            us.get(((n as f64 - 1.0) * p).round() as usize)
+                .copied()
+                .unwrap_or(f64::NAN)
+        };
+        CaseResult {
+            name: name.to_string(),
+            samples: us.len(),
+            p50_us: q(0.5),
+            p99_us: q(0.99),
+            max_us: us.last().copied().unwrap_or(f64::NAN),
+            mean_us: us.iter().sum::<f64>() / n as f64,
+            target_us,
+        }
+    }
+
+    /// `true` unless a target exists and p99 exceeds it.
+    pub fn meets_target(&self) -> bool {
+        self.target_us.is_none_or(|t| self.p99_us <= t)
+    }
+}
+
+/// Times `f` once per sample.
+fn time_each(samples: usize, mut f: impl FnMut()) -> Vec<f64> {
+    // Warm caches and the allocator first.
+    for _ in 0..samples.min(50) {
+        f();
+    }
+    (0..samples)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64() * 1e6
+        })
+        .collect()
+}
+
+/// Times batches of `batch` calls and reports per call.
+fn time_batched(samples: usize, batch: usize, mut f: impl FnMut()) -> Vec<f64> {
+    time_each(samples, || {
+        for _ in 0..batch {
+            f();
+        }
+    })
+    .into_iter()
+    .map(|us| us / batch as f64)
+    .collect()
+}
+
+/// Runs every case.
+pub fn run_all(config: &Config, samples: usize) -> Result<Vec<CaseResult>, CliError> {
+    let model = RobotModel::from_config(config);
+    let nominal = model.nominal_angles();
+    let mut results = Vec::new();
+
+    for mode in [BoundsMode::Paper, BoundsMode::Kinematic] {
+        let problems: Vec<RedistributionProblem> = LegId::ALL
+            .into_iter()
+            .map(|lift| {
+                let plan = plan_support(config, &model, lift, mode, &nominal)?;
+                let mut p = RedistributionProblem::equal_loads(
+                    lift,
+                    plan.nominal_contacts_m,
+                    plan.x_bounds_m,
+                );
+                p.tolerance_m = config.planner.objective_tolerance_m;
+                Ok(p)
+            })
+            .collect::<Result<_, CliError>>()?;
+        let mut i = 0;
+        let mut failure = None;
+        let us = time_each(samples, || {
+            let p = &problems[i % problems.len()];
+            i += 1;
+            if let Err(e) = optimise(black_box(p)) {
+                failure = Some(e);
+            }
+        });
+        if let Some(e) = failure {
+            return Err(e.into());
+        }
+        results.push(CaseResult::from_samples(
+            &format!("redistribution optimiser ({mode} bounds, 4 legs in turn)"),
+            us,
+            Some(1000.0),
+        ));
+    }
+
+    let plan = plan_support(config, &model, LegId::Leg1, config.planner.bounds, &nominal)?;
+    let push_problem = plan.push_problem.clone();
+    let mut failure = None;
+    let us = time_each(samples, || {
+        if let Err(e) = max_push(black_box(&push_problem)) {
+            failure = Some(e);
+        }
+    });
+    if let Some(e) = failure {
+        return Err(e.into());
+    }
+    results.push(CaseResult::from_samples(
+        "friction-cone SOCP (max push)",
+        us,
+        Some(200.0),
+    ));
+
+    let us = time_each(samples.min(500), || {
+        let _ = black_box(plan_support(
+            config,
+            &model,
+            LegId::Leg1,
+            config.planner.bounds,
+            &nominal,
+        ));
+    });
+    results.push(CaseResult::from_samples(
+        "whole support plan (bounds + optimiser + shift + push)",
+        us,
+        None,
+    ));
+
+    let leg = model.leg(LegId::Leg1);
+    let mut q = leg.nominal;
+    let us = time_batched(samples, 1000, || {
+        q[1] += 1e-9;
+        let p = leg.ankle_in_world(black_box(&q), 0.01, -0.02);
+        let j = leg.jacobian_world(black_box(&q), 0.01, -0.02);
+        black_box((p, j));
+    });
+    results.push(CaseResult::from_samples(
+        "FK + Jacobian in {W}, one leg",
+        us,
+        None,
+    ));
+
+    let reading = example_sensor_readings(config);
+    let mut buf = Vec::with_capacity(512);
+    let mut failure = None;
+    let us = time_batched(samples, 100, || {
+        proto::encode_into(black_box(&reading), &mut buf);
+        if let Err(e) = proto::decode(black_box(&buf)) {
+            failure = Some(e);
+        }
+    });
+    if let Some(e) = failure {
+        return Err(anyhow::anyhow!("decoding the bench message failed: {e}").into());
+    }
+    results.push(CaseResult::from_samples(
+        &format!("encode + decode SensorReadings ({} bytes)", buf.len()),
+        us,
+        None,
+    ));
+    Ok(results)
+}
+
+/// A plant sensor message with realistic values (the nominal standing posture).
+pub fn example_sensor_readings(config: &Config) -> proto::Message {
+    let model = RobotModel::from_config(config);
+    let robot = proto::RobotId::new(config.robot.id.clone()).unwrap_or_else(|_| {
+        // The config validated the id; this branch cannot be taken with a validated config.
+        proto::RobotId::new("hwlv1").unwrap_or_else(|_| unreachable!())
+    });
+    let legs = std::array::from_fn(|i| {
+        let q = model.legs[i].nominal;
+        proto::LegReading {
+            joint_angles_rad: [q[0], q[1], q[2]],
+            joint_rates_rad_s: [0.001, -0.002, 0.003],
+            wheel_angle_rad: 12.5 + i as f64,
+            wheel_rate_rad_s: 2.0,
+            spring_extension_m: -0.0034,
+            spring_torsion_rad: 0.0012,
+        }
+    });
+    proto::Message::SensorReadings(proto::SensorReadings {
+        header: proto::Header::new(robot, 123_456, 123_456_000_000),
+        legs,
+        imu: proto::Imu {
+            roll_rad: 0.001,
+            pitch_rad: -0.002,
+            roll_rate_rad_s: 0.0,
+            pitch_rate_rad_s: 0.0,
+        },
+    })
+}
+
+/// `hwlv bench`.
+pub fn run(config: &Config, args: &BenchArgs, out: &mut dyn Write) -> Result<(), CliError> {
+    let results = run_all(config, args.samples.max(10))?;
+    if args.json {
+        writeln!(out, "{}", serde_json::json!({ "cases": results }))?;
+    } else {
+        writeln!(
+            out,
+            "{:<58} {:>9} {:>9} {:>9} {:>9} {:>8}",
+            "case", "p50 µs", "p99 µs", "max µs", "target", "ok"
+        )?;
+        for r in &results {
+            writeln!(
+                out,
+                "{:<58} {:>9.3} {:>9.3} {:>9.3} {:>9} {:>8}",
+                r.name,
+                r.p50_us,
+                r.p99_us,
+                r.max_us,
+                r.target_us
+                    .map(|t| format!("{t:.0}"))
+                    .unwrap_or_else(|| "-".into()),
+                if r.meets_target() { "yes" } else { "NO" }
+            )?;
+        }
+    }
+    Ok(())
+}

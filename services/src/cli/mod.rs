@@ -1,0 +1,88 @@
+//! The `hwlv` command line: one binary, one subcommand per job.
+
+mod config_cmd;
+mod plan;
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+use hwlv_sim::Config;
+
+/// Control software for the hybrid wheeled-legged robot of Singh & Krishna.
+#[derive(Debug, Parser)]
+#[command(name = "hwlv", version, about, long_about = None)]
+pub struct Cli {
+    /// Configuration file (TOML). Default: the embedded configuration (`hwlv config show`).
+    #[arg(long, global = true, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Plan the load redistribution for lifting one leg (section V.A): optimised support
+    /// contacts, CoP, D_pr, MoS, chassis shift and the free leg's push limit.
+    Plan(plan::PlanArgs),
+    /// Print or check configurations.
+    #[command(subcommand)]
+    Config(config_cmd::ConfigCommand),
+    /// Measure the planner's solvers, the kinematics and the codec (median, p99).
+    Bench(crate::bench::BenchArgs),
+}
+
+/// A failure with the exit status it maps to.
+#[derive(Debug)]
+pub struct CliError {
+    pub error: anyhow::Error,
+    /// 2: bad input (config, arguments); 1: the job itself failed.
+    pub status: u8,
+}
+
+impl<E: Into<anyhow::Error>> From<E> for CliError {
+    fn from(e: E) -> Self {
+        CliError {
+            error: e.into(),
+            status: 1,
+        }
+    }
+}
+
+fn bad_input(e: impl Into<anyhow::Error>) -> CliError {
+    CliError {
+        error: e.into(),
+        status: 2,
+    }
+}
+
+/// Loads the configuration named on the command line, or the embedded default.
+pub fn load_config(cli: &Cli) -> Result<Config, CliError> {
+    Config::load(cli.config.as_deref()).map_err(bad_input)
+}
+
+/// Runs a parsed command, writing its report to `out`.
+pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
+    match &cli.command {
+        Command::Plan(args) => plan::run(cli, args, out),
+        Command::Config(cmd) => config_cmd::run(cli, cmd, out),
+        Command::Bench(args) => crate::bench::run(&load_config(cli)?, args, out),
+    }
+}
+
+/// The binary's `main`: parse, run, report errors on stderr with their causes.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    match run(&cli, &mut out) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            let _ = out.flush();
+            eprintln!("error: {:#}", e.error);
+            ExitCode::from(e.status)
+        }
+    }
+}

@@ -1,0 +1,9 @@
+//! The hwlv services (plant, sensing, leg control, gait planner, logger) as pure cores in thin shells, and the `hwlv` binary.
+//!
+//! Each service's algorithm is a plain struct or function stepping state from inputs; the shells
+//! that connect them over zenoh are thin. This crate also holds the command-line interface.
+
+pub mod bench;
+pub mod cli;
+pub mod conic;
+pub mod planner;

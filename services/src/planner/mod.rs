@@ -1,0 +1,13 @@
+//! The gait planner's core: the support optimiser of section V.A and the push limit of V.B.
+//!
+//! Pure functions of the robot model and the measured posture; no I/O, no clock.
+
+pub mod friction;
+pub mod redistribution;
+pub mod support;
+
+pub use friction::{max_push, PushError, PushLimit, PushProblem};
+pub use redistribution::{optimise, Redistribution, RedistributionError, RedistributionProblem};
+pub use support::{
+    mass_aware_shift, plan_support, x_bounds, MassAwareShift, SupportError, SupportPlan,
+};

@@ -1,0 +1,129 @@
+//! The `hwlv` binary as a user runs it: exit statuses, stdout and stderr.
+#![allow(clippy::unwrap_used)]
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn hwlv(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_hwlv"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn scratch(name: &str, text: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("hwlv-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn plan_prints_a_report_and_json() {
+    let o = hwlv(&["plan", "--lift", "leg1"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8(o.stdout).unwrap();
+    for needle in [
+        "Lift leg1",
+        "D_pr",
+        "MoS",
+        "Chassis shift",
+        "Max free-leg push",
+        "Optimiser",
+    ] {
+        assert!(text.contains(needle), "missing {needle:?} in\n{text}");
+    }
+    let o = hwlv(&["plan", "--lift", "leg4", "--bounds", "paper", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["lift"], "leg4");
+}
+
+#[test]
+fn unknown_leg_is_a_usage_error() {
+    let o = hwlv(&["plan", "--lift", "leg5"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("leg5"), "{}", stderr(&o));
+}
+
+#[test]
+fn bad_config_files_name_file_key_and_reason() {
+    let o = hwlv(&[
+        "--config",
+        "/nonexistent/robot.toml",
+        "plan",
+        "--lift",
+        "leg1",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("/nonexistent/robot.toml"),
+        "{}",
+        stderr(&o)
+    );
+
+    let default = hwlv_sim::config::DEFAULT_CONFIG_TOML;
+    let cases = [
+        (
+            "missing.toml",
+            default.replace("l3_m = 0.175\n", ""),
+            "leg.l3_m",
+            "missing field",
+        ),
+        (
+            "unknown.toml",
+            default.replace("[wheel]\n", "[wheel]\nspokes = 5\n"),
+            "wheel.spokes",
+            "unknown field",
+        ),
+        (
+            "type.toml",
+            default.replace("mass_kg = 1.0", "mass_kg = \"heavy\""),
+            "wheel.mass_kg",
+            "invalid type",
+        ),
+        (
+            "negative.toml",
+            default.replace("shank_mass_kg = 0.15", "shank_mass_kg = -0.15"),
+            "leg.shank_mass_kg",
+            "positive",
+        ),
+        (
+            "reach.toml",
+            default.replace(
+                "rear_nominal_deg = [0.0, -50.0, 50.0]",
+                "rear_nominal_deg = [45.0, -50.0, 50.0]",
+            ),
+            "leg.rear_nominal_deg",
+            "cannot reach",
+        ),
+    ];
+    for (name, text, key, reason) in cases {
+        let file = scratch(name, &text);
+        let o = hwlv(&["--config", file.to_str().unwrap(), "plan", "--lift", "leg1"]);
+        assert_eq!(o.status.code(), Some(2), "{name}: {}", stderr(&o));
+        let e = stderr(&o);
+        assert!(
+            e.contains(name) && e.contains(key) && e.contains(reason),
+            "{name}: {e}"
+        );
+        assert!(o.stdout.is_empty(), "{name}: nothing printed on failure");
+        let o = hwlv(&["config", "check", file.to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(2));
+    }
+}
+
+#[test]
+fn config_show_round_trips_through_check() {
+    let o = hwlv(&["config", "show"]);
+    assert!(o.status.success());
+    let file = scratch("shown.toml", &String::from_utf8(o.stdout).unwrap());
+    let o = hwlv(&["config", "check", file.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("valid"));
+}

@@ -1,0 +1,344 @@
+//! The redistribution optimiser against the paper (DESIGN.md §2) and against brute force.
+#![allow(clippy::unwrap_used)]
+
+use hwlv_services::planner::redistribution::objective_at;
+use hwlv_services::planner::{
+    optimise, plan_support, x_bounds, RedistributionError, RedistributionProblem,
+};
+use hwlv_sim::{BoundsMode, Config, LegId, RobotModel};
+use nalgebra::Point2;
+use proptest::prelude::*;
+
+const TOL: f64 = 1e-4;
+
+fn setup() -> (Config, RobotModel) {
+    let c = Config::default();
+    let m = RobotModel::from_config(&c);
+    (c, m)
+}
+
+fn nominal_problem(
+    m: &RobotModel,
+    lift: LegId,
+    mode: BoundsMode,
+    margin_deg: f64,
+) -> RedistributionProblem {
+    let ankles = m.nominal_ankles();
+    let contacts = ankles.map(|a| Point2::new(a.x, a.y));
+    let bounds = x_bounds(m, mode, &ankles, margin_deg.to_radians()).unwrap();
+    RedistributionProblem::equal_loads(lift, contacts, bounds)
+}
+
+/// The leg diagonal to `lift`.
+fn diagonal(lift: LegId) -> LegId {
+    match lift {
+        LegId::Leg1 => LegId::Leg4,
+        LegId::Leg2 => LegId::Leg3,
+        LegId::Leg3 => LegId::Leg2,
+        LegId::Leg4 => LegId::Leg1,
+    }
+}
+
+#[test]
+fn nominal_support_matches_the_paper() {
+    let (c, m) = setup();
+    for lift in LegId::ALL {
+        let plan = plan_support(&c, &m, lift, BoundsMode::Paper, &m.nominal_angles()).unwrap();
+        assert!(
+            (plan.nominal_d_pr_m - 0.07324).abs() < TOL,
+            "{lift}: {}",
+            plan.nominal_d_pr_m
+        );
+        assert!(
+            (plan.nominal_mos_m - 0.07324).abs() < TOL,
+            "{lift}: {}",
+            plan.nominal_mos_m
+        );
+    }
+}
+
+#[test]
+fn paper_bounds_move_the_diagonal_leg_to_the_middle() {
+    let (_, m) = setup();
+    for lift in LegId::ALL {
+        let r = optimise(&nominal_problem(&m, lift, BoundsMode::Paper, 20.0)).unwrap();
+        assert!(
+            (r.d_pr_m - 0.05166).abs() < TOL,
+            "{lift}: D_pr {}",
+            r.d_pr_m
+        );
+        assert!((r.mos_m - 0.09278).abs() < TOL, "{lift}: MoS {}", r.mos_m);
+        // Wait: the paper's leg3 for leg1 lifted is the rear *right* leg, i.e. the one on the
+        // lifted leg's side at the other end — the erratum (0, −0.155).
+        let moved = LegId::ALL
+            .into_iter()
+            .filter(|l| r.dx_m[l.index()].abs() > 1e-4)
+            .collect::<Vec<_>>();
+        assert_eq!(moved.len(), 1, "{lift}: moved {moved:?} ({:?})", r.dx_m);
+        let mover = moved[0];
+        assert!(
+            r.contacts_m[mover.index()].x.abs() < TOL,
+            "{lift}: {mover} at {}",
+            r.contacts_m[mover.index()]
+        );
+        assert_ne!(
+            mover,
+            diagonal(lift),
+            "the leg on the lifted leg's side moves, as in the paper"
+        );
+        assert_eq!(mover.is_right(), lift.is_right());
+        assert_ne!(mover.is_front(), lift.is_front());
+    }
+}
+
+#[test]
+fn leg1_paper_result_is_the_errata_position() {
+    let (_, m) = setup();
+    let r = optimise(&nominal_problem(&m, LegId::Leg1, BoundsMode::Paper, 20.0)).unwrap();
+    // DESIGN.md §1 erratum: (x3, y3) = (0, −0.155).
+    let p3 = r.contacts_m[LegId::Leg3.index()];
+    assert!(p3.x.abs() < TOL && (p3.y + 0.155).abs() < 1e-12, "{p3}");
+    // 1.4× less chassis travel, 1.3× more margin than nominal.
+    assert!((0.07324 / r.d_pr_m - 1.4).abs() < 0.05);
+    assert!((r.mos_m / 0.07324 - 1.3).abs() < 0.05);
+}
+
+#[test]
+fn kinematic_bounds_reach_more_margin_at_the_same_travel() {
+    let (c, m) = setup();
+    for lift in LegId::ALL {
+        let r = optimise(&nominal_problem(&m, lift, BoundsMode::Kinematic, 20.0)).unwrap();
+        assert!(
+            (r.d_pr_m - 0.05166).abs() < TOL,
+            "{lift}: D_pr {}",
+            r.d_pr_m
+        );
+        assert!((r.mos_m - 0.10333).abs() < TOL, "{lift}: MoS {}", r.mos_m);
+        // The whole plan (bounds also reachable after the leg-mass-aware chassis shift).
+        let plan = plan_support(&c, &m, lift, BoundsMode::Kinematic, &m.nominal_angles()).unwrap();
+        assert!(
+            (plan.optimised.d_pr_m - 0.05166).abs() < TOL,
+            "{lift}: plan D_pr {}",
+            plan.optimised.d_pr_m
+        );
+        assert!(
+            (plan.optimised.mos_m - 0.10333).abs() < TOL,
+            "{lift}: plan MoS {}",
+            plan.optimised.mos_m
+        );
+        assert!(plan.shift.unreachable.is_empty());
+    }
+}
+
+#[test]
+fn flat_optimum_picks_the_least_leg_travel() {
+    let (_, m) = setup();
+    let p = nominal_problem(&m, LegId::Leg1, BoundsMode::Kinematic, 20.0);
+    let r = optimise(&p).unwrap();
+    let travel = |dx: &[f64; 4]| dx.iter().map(|d| d * d).sum::<f64>();
+    let best = travel(&r.dx_m);
+    // No grid point with an objective as good moves the legs less.
+    let support: Vec<LegId> = LegId::ALL.into_iter().filter(|l| *l != p.lifted).collect();
+    let n = 60;
+    let axis = |l: LegId| {
+        let (lo, hi) = p.x_bounds_m[l.index()];
+        (0..=n).map(move |i| lo + (hi - lo) * i as f64 / n as f64)
+    };
+    for a in axis(support[0]) {
+        for b in axis(support[1]) {
+            for cc in axis(support[2]) {
+                let x = [a, b, cc];
+                if let Some((f, _, _)) = objective_at(&p, &x) {
+                    if f <= r.objective_m + 1e-7 {
+                        let mut dx = [0.0; 4];
+                        for (k, l) in support.iter().enumerate() {
+                            dx[l.index()] = x[k] - p.contacts_m[l.index()].x;
+                        }
+                        assert!(
+                            travel(&dx) >= best - 1e-6,
+                            "grid point {x:?} travels {} < {best}",
+                            travel(&dx)
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn any_knee_margin_keeps_at_least_the_paper_margin() {
+    let (mut c, _) = setup();
+    for margin in [0.0, 5.0, 10.0, 20.0, 30.0, 40.0, 50.0] {
+        c.planner.knee_margin_deg = margin;
+        let m = RobotModel::from_config(&c);
+        for lift in LegId::ALL {
+            // Bounds at the current ankle height (DESIGN.md §2): they contain the paper's box
+            // for every margin the config accepts, so the margin is never below the paper's.
+            let r = optimise(&nominal_problem(&m, lift, BoundsMode::Kinematic, margin)).unwrap();
+            assert!(
+                r.mos_m >= 0.09278 - TOL,
+                "margin {margin}°, {lift}: MoS {}",
+                r.mos_m
+            );
+
+            // The whole plan also keeps every support knee `margin` from straight after the
+            // leg-mass-aware chassis shift. Up to the default 20° that still beats the paper;
+            // beyond, the paper's own contacts would break the margin once the chassis moves
+            // (its leg3 ends at a 30° knee), so the plan trades MoS for reach.
+            let plan = plan_support(&c, &m, lift, BoundsMode::Kinematic, &m.nominal_angles());
+            if margin >= 50.0 {
+                // The nominal knee is at 50°: no chassis shift at all keeps every knee at 50°.
+                let e = plan.unwrap_err().to_string();
+                assert!(e.contains("no reachable x") && e.contains("50°"), "{e}");
+                continue;
+            }
+            let plan = plan.unwrap_or_else(|e| panic!("margin {margin}°, {lift}: {e}"));
+            if margin <= 20.0 {
+                assert!(
+                    plan.optimised.mos_m >= 0.09278 - TOL,
+                    "plan, margin {margin}°, {lift}: MoS {}",
+                    plan.optimised.mos_m
+                );
+            } else {
+                assert!(
+                    plan.optimised.mos_m >= plan.nominal_mos_m - TOL,
+                    "plan, margin {margin}°, {lift}: MoS {}",
+                    plan.optimised.mos_m
+                );
+            }
+            for l in LegId::ALL.into_iter().filter(|l| *l != lift) {
+                let knee = plan.shift.angles[l.index()][2].abs().to_degrees();
+                assert!(
+                    knee >= margin - 1e-3,
+                    "margin {margin}°, {lift}: {l} knee at {knee}° after the shift"
+                );
+            }
+        }
+    }
+}
+
+/// Dense brute force over the bounds box: the optimiser is never worse than the grid, and no
+/// grid point beats it (it is the global optimum).
+fn check_against_grid(p: &RedistributionProblem, n: usize) {
+    let r = optimise(p).unwrap();
+    let support: Vec<LegId> = LegId::ALL.into_iter().filter(|l| *l != p.lifted).collect();
+    let axis = |l: LegId| {
+        let (lo, hi) = p.x_bounds_m[l.index()];
+        (0..=n).map(move |i| lo + (hi - lo) * i as f64 / n as f64)
+    };
+    let mut grid_min = f64::INFINITY;
+    for a in axis(support[0]) {
+        for b in axis(support[1]) {
+            for c in axis(support[2]) {
+                if let Some((f, _, _)) = objective_at(p, &[a, b, c]) {
+                    grid_min = grid_min.min(f);
+                }
+            }
+        }
+    }
+    assert!(grid_min.is_finite(), "no grid point is stable");
+    assert!(
+        r.objective_m <= grid_min + 1e-6,
+        "optimiser {} worse than grid {grid_min}",
+        r.objective_m
+    );
+    assert!(
+        grid_min >= r.objective_m - 1e-6,
+        "grid {grid_min} beats optimiser {}",
+        r.objective_m
+    );
+    // The reported figures are consistent with the contacts.
+    let x: Vec<f64> = support.iter().map(|l| r.contacts_m[l.index()].x).collect();
+    let (f, d, mos) = objective_at(p, &[x[0], x[1], x[2]]).unwrap();
+    assert!(
+        (f - r.objective_m).abs() < 1e-9
+            && (d - r.d_pr_m).abs() < 1e-9
+            && (mos - r.mos_m).abs() < 1e-9
+    );
+}
+
+#[test]
+fn paper_and_kinematic_optima_beat_a_dense_grid() {
+    let (_, m) = setup();
+    for lift in LegId::ALL {
+        for mode in [BoundsMode::Paper, BoundsMode::Kinematic] {
+            check_against_grid(&nominal_problem(&m, lift, mode, 20.0), 100);
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(48))]
+
+    /// Random contacts, bounds and loads: still the global optimum of the grid.
+    #[test]
+    fn random_problems_beat_a_grid(
+        lift in 0usize..4,
+        jitter in proptest::collection::vec(-0.03f64..0.03, 8),
+        widths in proptest::collection::vec(0.0f64..0.12, 8),
+        loads in proptest::collection::vec(0.5f64..2.0, 4),
+    ) {
+        let lift = LegId::ALL[lift];
+        let base = [(0.156, -0.155), (0.156, 0.155), (-0.156, -0.155), (-0.156, 0.155)];
+        let contacts: [Point2<f64>; 4] = std::array::from_fn(|i| Point2::new(base[i].0 + jitter[2 * i], base[i].1 + jitter[2 * i + 1]));
+        let bounds: [(f64, f64); 4] = std::array::from_fn(|i| {
+            let x = contacts[i].x;
+            (x - widths[2 * i], x + widths[2 * i + 1])
+        });
+        let mut p = RedistributionProblem::equal_loads(lift, contacts, bounds);
+        p.loads = [loads[0], loads[1], loads[2], loads[3]];
+        check_against_grid(&p, 40);
+    }
+}
+
+#[test]
+fn an_impossible_orientation_is_a_solver_error_not_nan() {
+    let (_, m) = setup();
+    let mut p = nominal_problem(&m, LegId::Leg1, BoundsMode::Paper, 20.0);
+    // The left legs must swap ends: the triangle would turn inside out.
+    p.x_bounds_m[LegId::Leg2.index()] = (-0.20, -0.19);
+    p.x_bounds_m[LegId::Leg4.index()] = (0.19, 0.20);
+    match optimise(&p) {
+        Err(RedistributionError::NoStableSupport(legs, e)) => {
+            assert_eq!(legs.len(), 3);
+            let msg = e.to_string();
+            assert!(msg.contains("Infeasible"), "{msg}");
+        }
+        other => panic!("expected NoStableSupport, got {other:?}"),
+    }
+}
+
+#[test]
+fn bad_input_is_refused() {
+    let (_, m) = setup();
+    let mut p = nominal_problem(&m, LegId::Leg1, BoundsMode::Paper, 20.0);
+    p.contacts_m[1].x = f64::NAN;
+    assert!(matches!(
+        optimise(&p),
+        Err(RedistributionError::BadInput(_))
+    ));
+    let mut p = nominal_problem(&m, LegId::Leg1, BoundsMode::Paper, 20.0);
+    p.x_bounds_m[2] = (0.1, -0.1);
+    assert!(matches!(
+        optimise(&p),
+        Err(RedistributionError::BadInput(_))
+    ));
+}
+
+#[test]
+fn mass_aware_shift_puts_the_whole_robot_cog_over_the_cop() {
+    let (c, m) = setup();
+    for lift in LegId::ALL {
+        let plan = plan_support(&c, &m, lift, BoundsMode::Kinematic, &m.nominal_angles()).unwrap();
+        let (cog, _) = m.centre_of_gravity(&plan.shift.angles);
+        let cog_ground = plan.shift.shift_m + cog.xy().coords;
+        assert!((cog_ground - plan.optimised.cop_m.coords).norm() < 1e-9);
+        // Leg masses are not negligible: the shift differs from the paper's chassis-centre shift.
+        assert!((plan.shift.shift_m - plan.optimised.cop_m.coords).norm() > 5e-3);
+        // With the CoG over the centroid of three contacts, statics gives equal loads.
+        assert!(plan.push.max_push_n > 3.0 / c.planner.push_safety_factor);
+        let fz: Vec<f64> = plan.push.support_forces_n.iter().map(|f| f.z).collect();
+        assert!(fz.iter().all(|f| *f > 0.0), "{fz:?}");
+    }
+}

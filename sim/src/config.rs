@@ -1,0 +1,629 @@
+//! The robot's configuration: one TOML file with every physical and control parameter.
+//!
+//! The default (`config/default.toml`) is embedded, so the binary runs with no file. A file given
+//! by the user is parsed strictly: a missing key, an unknown key, a wrong type or a physically
+//! invalid value is a [`ConfigError`] that names the file, the key and the reason.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// The embedded default configuration, as text.
+pub const DEFAULT_CONFIG_TOML: &str = include_str!("../config/default.toml");
+
+/// Name used for the embedded default in error messages.
+pub const DEFAULT_CONFIG_NAME: &str = "<embedded default config>";
+
+/// The whole configuration. See `config/default.toml` for the meaning and unit of every key.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub robot: RobotSection,
+    pub environment: EnvironmentConfig,
+    pub chassis: ChassisConfig,
+    pub leg: LegConfig,
+    pub sensor: SensorConfig,
+    pub wheel: WheelConfig,
+    pub planner: PlannerConfig,
+    pub detection: DetectionConfig,
+}
+
+/// `[robot]`
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotSection {
+    pub id: String,
+}
+
+/// `[environment]`
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvironmentConfig {
+    pub gravity_m_s2: f64,
+    pub ground_friction: f64,
+}
+
+/// `[chassis]`
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ChassisConfig {
+    pub body_mass_kg: f64,
+    pub size_m: [f64; 3],
+    pub hip_offset_x_m: f64,
+    pub hip_offset_y_m: f64,
+    pub hip_offset_z_m: f64,
+}
+
+/// `[leg]`
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LegConfig {
+    pub l1_m: f64,
+    pub l2_m: f64,
+    pub l3_m: f64,
+    pub hip_mass_kg: f64,
+    pub thigh_mass_kg: f64,
+    pub shank_mass_kg: f64,
+    pub sensor_mass_kg: f64,
+    pub abduction_limits_deg: [f64; 2],
+    pub hip_pitch_limits_deg: [f64; 2],
+    pub front_knee_limits_deg: [f64; 2],
+    pub rear_knee_limits_deg: [f64; 2],
+    pub front_nominal_deg: [f64; 3],
+    pub rear_nominal_deg: [f64; 3],
+}
+
+/// `[sensor]`: the spring force sensor of section III.C.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorConfig {
+    pub linear_stiffness_n_per_m: f64,
+    pub torsional_stiffness_nm_per_rad: f64,
+    pub lever_m: f64,
+    pub rest_length_m: f64,
+    pub rest_angle_rad: f64,
+    pub extension_limits_m: [f64; 2],
+    pub torsion_limits_rad: [f64; 2],
+}
+
+/// `[wheel]`
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WheelConfig {
+    pub radius_m: f64,
+    pub width_m: f64,
+    pub mass_kg: f64,
+}
+
+/// How the redistribution optimiser bounds the support legs' x coordinates (section V.A).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BoundsMode {
+    /// The nominal x is each leg's outer limit and x = 0 its inner limit (the paper's choice).
+    Paper,
+    /// The reachable x range at the current ankle height, a knee margin away from the singularity.
+    Kinematic,
+}
+
+impl fmt::Display for BoundsMode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            BoundsMode::Paper => "paper",
+            BoundsMode::Kinematic => "kinematic",
+        })
+    }
+}
+
+impl std::str::FromStr for BoundsMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "paper" => Ok(BoundsMode::Paper),
+            "kinematic" => Ok(BoundsMode::Kinematic),
+            other => Err(format!(
+                "unknown bounds mode `{other}` (expected `paper` or `kinematic`)"
+            )),
+        }
+    }
+}
+
+/// `[planner]`
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlannerConfig {
+    pub bounds: BoundsMode,
+    pub knee_margin_deg: f64,
+    pub min_mos_m: f64,
+    pub objective_tolerance_m: f64,
+    pub climb_force_x_n: f64,
+    pub push_safety_factor: f64,
+}
+
+/// `[detection]`: step detection by force (section V).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetectionConfig {
+    pub force_x_threshold_n: f64,
+    pub hold_s: f64,
+}
+
+/// What was wrong with a configuration, and where.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("config `{file}`: cannot read the file: {reason}")]
+    Io { file: PathBuf, reason: String },
+    /// The text is not valid TOML.
+    #[error("config `{file}`: not valid TOML: {reason}")]
+    Syntax { file: PathBuf, reason: String },
+    /// A key is missing, unknown or of the wrong type.
+    #[error("config `{file}`: key `{key}`: {reason}")]
+    Key {
+        file: PathBuf,
+        key: String,
+        reason: String,
+    },
+    /// A value is well-typed but physically invalid.
+    #[error("config `{file}`: key `{key}`: {reason}")]
+    Invalid {
+        file: PathBuf,
+        key: String,
+        reason: String,
+    },
+}
+
+impl ConfigError {
+    /// The dotted key the error is about, if it is about one.
+    pub fn key(&self) -> Option<&str> {
+        match self {
+            ConfigError::Key { key, .. } | ConfigError::Invalid { key, .. } => Some(key),
+            _ => None,
+        }
+    }
+}
+
+impl Default for Config {
+    /// The embedded default configuration.
+    fn default() -> Self {
+        // The embedded default is checked by a unit test; failing here is a build defect.
+        #[allow(clippy::expect_used)]
+        Config::from_toml_str(DEFAULT_CONFIG_TOML, Path::new(DEFAULT_CONFIG_NAME))
+            .expect("the embedded default config is valid")
+    }
+}
+
+impl Config {
+    /// Reads and validates a configuration file.
+    pub fn from_file(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
+            file: path.to_owned(),
+            reason: e.to_string(),
+        })?;
+        Config::from_toml_str(&text, path)
+    }
+
+    /// The file at `path` if given, else the embedded default.
+    pub fn load(path: Option<&Path>) -> Result<Config, ConfigError> {
+        match path {
+            Some(p) => Config::from_file(p),
+            None => Config::from_toml_str(DEFAULT_CONFIG_TOML, Path::new(DEFAULT_CONFIG_NAME)),
+        }
+    }
+
+    /// Parses and validates TOML text; `file` names the source in errors.
+    pub fn from_toml_str(text: &str, file: &Path) -> Result<Config, ConfigError> {
+        let table: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Syntax {
+            file: file.to_owned(),
+            reason: one_line(&e.to_string()),
+        })?;
+        let config: Config =
+            serde_path_to_error::deserialize(table).map_err(|e| key_error(file, e))?;
+        config.validate(file)?;
+        Ok(config)
+    }
+
+    /// Checks that every value is physically meaningful.
+    pub fn validate(&self, file: &Path) -> Result<(), ConfigError> {
+        Validator { file }.run(self)
+    }
+
+    /// The configuration as TOML text (round-trips through [`Config::from_toml_str`]).
+    pub fn to_toml_string(&self) -> String {
+        // Serialising plain numbers, strings and arrays cannot fail.
+        toml::to_string(self).unwrap_or_default()
+    }
+}
+
+fn one_line(s: &str) -> String {
+    s.split('\n')
+        .map(str::trim_end)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join(" | ")
+}
+
+fn key_error(file: &Path, e: serde_path_to_error::Error<toml::de::Error>) -> ConfigError {
+    let path = e.path().to_string();
+    let reason = one_line(&e.inner().to_string());
+    // serde reports a missing field at the enclosing table; name the field itself.
+    let key = match extract_backticked(&reason) {
+        Some(f) if reason.starts_with("missing field") && !path.ends_with(&f) => {
+            if path == "." || path.is_empty() {
+                f
+            } else {
+                format!("{path}.{f}")
+            }
+        }
+        _ => path,
+    };
+    ConfigError::Key {
+        file: file.to_owned(),
+        key,
+        reason,
+    }
+}
+
+fn extract_backticked(s: &str) -> Option<String> {
+    let start = s.find('`')? + 1;
+    let len = s[start..].find('`')?;
+    Some(s[start..start + len].to_owned())
+}
+
+struct Validator<'a> {
+    file: &'a Path,
+}
+
+impl Validator<'_> {
+    fn err(&self, key: &str, reason: impl Into<String>) -> ConfigError {
+        ConfigError::Invalid {
+            file: self.file.to_owned(),
+            key: key.to_owned(),
+            reason: reason.into(),
+        }
+    }
+
+    fn finite(&self, key: &str, v: f64) -> Result<(), ConfigError> {
+        if v.is_finite() {
+            Ok(())
+        } else {
+            Err(self.err(key, format!("must be a finite number, got {v}")))
+        }
+    }
+
+    fn positive(&self, key: &str, v: f64) -> Result<(), ConfigError> {
+        self.finite(key, v)?;
+        if v > 0.0 {
+            Ok(())
+        } else {
+            Err(self.err(key, format!("must be positive, got {v}")))
+        }
+    }
+
+    fn non_negative(&self, key: &str, v: f64) -> Result<(), ConfigError> {
+        self.finite(key, v)?;
+        if v >= 0.0 {
+            Ok(())
+        } else {
+            Err(self.err(key, format!("must not be negative, got {v}")))
+        }
+    }
+
+    fn range(&self, key: &str, r: [f64; 2]) -> Result<(), ConfigError> {
+        self.finite(key, r[0])?;
+        self.finite(key, r[1])?;
+        if r[0] < r[1] {
+            Ok(())
+        } else {
+            Err(self.err(
+                key,
+                format!(
+                    "must be [min, max] with min < max, got [{}, {}]",
+                    r[0], r[1]
+                ),
+            ))
+        }
+    }
+
+    fn within(
+        &self,
+        key: &str,
+        v: f64,
+        limits: [f64; 2],
+        limits_key: &str,
+    ) -> Result<(), ConfigError> {
+        if v >= limits[0] && v <= limits[1] {
+            Ok(())
+        } else {
+            Err(self.err(
+                key,
+                format!(
+                    "the leg cannot reach the nominal posture: {v} is outside `{limits_key}` [{}, {}]",
+                    limits[0], limits[1]
+                ),
+            ))
+        }
+    }
+
+    fn run(&self, c: &Config) -> Result<(), ConfigError> {
+        if let Err(e) = hwlv_protocol::RobotId::new(c.robot.id.clone()) {
+            return Err(self.err("robot.id", e.to_string()));
+        }
+
+        self.positive("environment.gravity_m_s2", c.environment.gravity_m_s2)?;
+        self.non_negative("environment.ground_friction", c.environment.ground_friction)?;
+
+        let ch = &c.chassis;
+        self.positive("chassis.body_mass_kg", ch.body_mass_kg)?;
+        for (i, s) in ch.size_m.iter().enumerate() {
+            self.positive(&format!("chassis.size_m[{i}]"), *s)?;
+        }
+        self.positive("chassis.hip_offset_x_m", ch.hip_offset_x_m)?;
+        self.positive("chassis.hip_offset_y_m", ch.hip_offset_y_m)?;
+        self.finite("chassis.hip_offset_z_m", ch.hip_offset_z_m)?;
+
+        let l = &c.leg;
+        self.positive("leg.l1_m", l.l1_m)?;
+        self.positive("leg.l2_m", l.l2_m)?;
+        self.positive("leg.l3_m", l.l3_m)?;
+        self.positive("leg.hip_mass_kg", l.hip_mass_kg)?;
+        self.positive("leg.thigh_mass_kg", l.thigh_mass_kg)?;
+        self.positive("leg.shank_mass_kg", l.shank_mass_kg)?;
+        self.positive("leg.sensor_mass_kg", l.sensor_mass_kg)?;
+        self.range("leg.abduction_limits_deg", l.abduction_limits_deg)?;
+        self.range("leg.hip_pitch_limits_deg", l.hip_pitch_limits_deg)?;
+        self.range("leg.front_knee_limits_deg", l.front_knee_limits_deg)?;
+        self.range("leg.rear_knee_limits_deg", l.rear_knee_limits_deg)?;
+        if l.front_knee_limits_deg[0] >= 0.0 || l.front_knee_limits_deg[1] > 0.0 {
+            return Err(self.err(
+                "leg.front_knee_limits_deg",
+                "front knees bend to θ3 < 0: the range must lie in [-180, 0]",
+            ));
+        }
+        if l.rear_knee_limits_deg[0] < 0.0 || l.rear_knee_limits_deg[1] <= 0.0 {
+            return Err(self.err(
+                "leg.rear_knee_limits_deg",
+                "rear knees bend to θ3 > 0: the range must lie in [0, 180]",
+            ));
+        }
+        for (key, nominal, knee) in [
+            (
+                "leg.front_nominal_deg",
+                l.front_nominal_deg,
+                ("leg.front_knee_limits_deg", l.front_knee_limits_deg),
+            ),
+            (
+                "leg.rear_nominal_deg",
+                l.rear_nominal_deg,
+                ("leg.rear_knee_limits_deg", l.rear_knee_limits_deg),
+            ),
+        ] {
+            for v in nominal {
+                self.finite(key, v)?;
+            }
+            self.within(
+                key,
+                nominal[0],
+                l.abduction_limits_deg,
+                "leg.abduction_limits_deg",
+            )?;
+            self.within(
+                key,
+                nominal[1],
+                l.hip_pitch_limits_deg,
+                "leg.hip_pitch_limits_deg",
+            )?;
+            self.within(key, nominal[2], knee.1, knee.0)?;
+            if nominal[2].abs() < c.planner.knee_margin_deg {
+                return Err(self.err(
+                    key,
+                    format!(
+                        "the leg cannot hold the nominal posture: knee |θ3| = {}° is closer to the singularity than planner.knee_margin_deg = {}°",
+                        nominal[2].abs(),
+                        c.planner.knee_margin_deg
+                    ),
+                ));
+            }
+        }
+
+        let s = &c.sensor;
+        self.positive(
+            "sensor.linear_stiffness_n_per_m",
+            s.linear_stiffness_n_per_m,
+        )?;
+        self.positive(
+            "sensor.torsional_stiffness_nm_per_rad",
+            s.torsional_stiffness_nm_per_rad,
+        )?;
+        self.positive("sensor.lever_m", s.lever_m)?;
+        self.positive("sensor.rest_length_m", s.rest_length_m)?;
+        self.finite("sensor.rest_angle_rad", s.rest_angle_rad)?;
+        self.range("sensor.extension_limits_m", s.extension_limits_m)?;
+        self.range("sensor.torsion_limits_rad", s.torsion_limits_rad)?;
+        if s.lever_m + s.rest_length_m + s.extension_limits_m[1] >= l.l3_m {
+            return Err(self.err(
+                "sensor.rest_length_m",
+                format!(
+                    "the sensor (lever {} m + rest length {} m + travel {} m) must fit inside leg.l3_m = {} m",
+                    s.lever_m, s.rest_length_m, s.extension_limits_m[1], l.l3_m
+                ),
+            ));
+        }
+        if s.rest_length_m + s.extension_limits_m[0] <= 0.0 {
+            return Err(self.err(
+                "sensor.extension_limits_m",
+                "the spring would compress to zero length before its end stop",
+            ));
+        }
+
+        let w = &c.wheel;
+        self.positive("wheel.radius_m", w.radius_m)?;
+        self.positive("wheel.width_m", w.width_m)?;
+        self.positive("wheel.mass_kg", w.mass_kg)?;
+
+        let p = &c.planner;
+        self.non_negative("planner.knee_margin_deg", p.knee_margin_deg)?;
+        if p.knee_margin_deg >= 90.0 {
+            return Err(self.err("planner.knee_margin_deg", "must be below 90°"));
+        }
+        self.non_negative("planner.min_mos_m", p.min_mos_m)?;
+        self.positive("planner.objective_tolerance_m", p.objective_tolerance_m)?;
+        self.finite("planner.climb_force_x_n", p.climb_force_x_n)?;
+        if p.climb_force_x_n >= 0.0 {
+            return Err(self.err(
+                "planner.climb_force_x_n",
+                format!(
+                    "must be negative (the step pushes the wheel back), got {}",
+                    p.climb_force_x_n
+                ),
+            ));
+        }
+        self.positive("planner.push_safety_factor", p.push_safety_factor)?;
+        if p.push_safety_factor > 1.0 {
+            return Err(self.err("planner.push_safety_factor", "must be at most 1"));
+        }
+
+        self.positive(
+            "detection.force_x_threshold_n",
+            c.detection.force_x_threshold_n,
+        )?;
+        self.non_negative("detection.hold_s", c.detection.hold_s)?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn with(replace: &str, by: &str) -> Result<Config, ConfigError> {
+        assert!(
+            DEFAULT_CONFIG_TOML.contains(replace),
+            "test setup: `{replace}` not in the default"
+        );
+        let text = DEFAULT_CONFIG_TOML.replacen(replace, by, 1);
+        Config::from_toml_str(&text, Path::new("my.toml"))
+    }
+
+    #[test]
+    fn default_is_valid_and_has_paper_values() {
+        let c = Config::default();
+        assert_eq!(c.leg.l2_m, 0.125);
+        assert_eq!(c.leg.l3_m, 0.175);
+        assert_eq!(c.sensor.linear_stiffness_n_per_m, 5000.0);
+        assert!(
+            (c.sensor.torsional_stiffness_nm_per_rad - 0.25 * 180.0 / std::f64::consts::PI).abs()
+                < 1e-9
+        );
+        assert_eq!(c.planner.bounds, BoundsMode::Kinematic);
+    }
+
+    #[test]
+    fn round_trips_through_toml() {
+        let c = Config::default();
+        let back = Config::from_toml_str(&c.to_toml_string(), Path::new("x.toml")).unwrap();
+        assert_eq!(c, back);
+    }
+
+    #[test]
+    fn missing_key_is_named() {
+        let e = with("l2_m = 0.125\n", "").unwrap_err();
+        assert_eq!(e.key(), Some("leg.l2_m"), "{e}");
+        let msg = e.to_string();
+        assert!(
+            msg.contains("my.toml") && msg.contains("missing field"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let e = with("l2_m = 0.125\n", "l2_m = 0.125\nl4_m = 0.1\n").unwrap_err();
+        assert_eq!(e.key(), Some("leg.l4_m"), "{e}");
+        assert!(e.to_string().contains("unknown field"), "{e}");
+        let e = with("[detection]", "[detections]\nx = 1\n[detection]").unwrap_err();
+        assert_eq!(e.key(), Some("detections"), "{e}");
+    }
+
+    #[test]
+    fn wrong_type_is_named() {
+        let e = with("radius_m = 0.04", "radius_m = \"0.04\"").unwrap_err();
+        assert_eq!(e.key(), Some("wheel.radius_m"), "{e}");
+        assert!(e.to_string().contains("invalid type"), "{e}");
+        let e = with("bounds = \"kinematic\"", "bounds = \"magic\"").unwrap_err();
+        assert_eq!(e.key(), Some("planner.bounds"), "{e}");
+    }
+
+    #[test]
+    fn syntax_error_names_file() {
+        let e = Config::from_toml_str("[leg\nl2_m = ", Path::new("broken.toml")).unwrap_err();
+        assert!(matches!(e, ConfigError::Syntax { .. }));
+        assert!(e.to_string().contains("broken.toml"), "{e}");
+    }
+
+    #[test]
+    fn negative_mass_and_stiffness_are_refused() {
+        let e = with("body_mass_kg = 5.0", "body_mass_kg = -5.0").unwrap_err();
+        assert_eq!(e.key(), Some("chassis.body_mass_kg"));
+        assert!(e.to_string().contains("must be positive"), "{e}");
+        let e = with(
+            "linear_stiffness_n_per_m = 5000.0",
+            "linear_stiffness_n_per_m = -1.0",
+        )
+        .unwrap_err();
+        assert_eq!(e.key(), Some("sensor.linear_stiffness_n_per_m"));
+        let e = with(
+            "torsional_stiffness_nm_per_rad = 14.323944878270581",
+            "torsional_stiffness_nm_per_rad = 0.0",
+        )
+        .unwrap_err();
+        assert_eq!(e.key(), Some("sensor.torsional_stiffness_nm_per_rad"));
+        let e = with("ground_friction = 0.8", "ground_friction = nan").unwrap_err();
+        assert_eq!(e.key(), Some("environment.ground_friction"));
+    }
+
+    #[test]
+    fn unreachable_nominal_posture_is_refused() {
+        let e = with(
+            "front_nominal_deg = [0.0, 50.0, -50.0]",
+            "front_nominal_deg = [0.0, 50.0, 50.0]",
+        )
+        .unwrap_err();
+        assert_eq!(e.key(), Some("leg.front_nominal_deg"));
+        assert!(
+            e.to_string().contains("cannot reach the nominal posture"),
+            "{e}"
+        );
+        let e = with(
+            "rear_nominal_deg = [0.0, -50.0, 50.0]",
+            "rear_nominal_deg = [0.0, -130.0, 50.0]",
+        )
+        .unwrap_err();
+        assert_eq!(e.key(), Some("leg.rear_nominal_deg"));
+        let e = with(
+            "front_nominal_deg = [0.0, 50.0, -50.0]",
+            "front_nominal_deg = [0.0, 10.0, -10.0]",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("singularity"), "{e}");
+    }
+
+    #[test]
+    fn sensor_must_fit_in_shank() {
+        let e = with("rest_length_m = 0.03", "rest_length_m = 0.2").unwrap_err();
+        assert_eq!(e.key(), Some("sensor.rest_length_m"));
+    }
+
+    #[test]
+    fn robot_id_must_be_one_key_chunk() {
+        let e = with("id = \"hwlv1\"", "id = \"a/b\"").unwrap_err();
+        assert_eq!(e.key(), Some("robot.id"), "{e}");
+    }
+
+    #[test]
+    fn unreadable_file_is_named() {
+        let e = Config::from_file(Path::new("/nonexistent/hwlv.toml")).unwrap_err();
+        assert!(e.to_string().contains("/nonexistent/hwlv.toml"), "{e}");
+    }
+}

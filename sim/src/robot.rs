@@ -1,0 +1,242 @@
+//! The robot description: four leg chains on a chassis, their masses, the force sensor and the
+//! wheel, built from the [`Config`] once. The plant, the controllers and the logger all use it.
+
+use nalgebra::{Point2, Point3, Vector3};
+
+use crate::config::Config;
+use crate::kinematics::{JointAngles, JointLimits, KneeBend, LegGeometry};
+use crate::sensor::ForceSensor;
+use crate::LegId;
+
+/// Where a leg's link masses sit, in {P}, for one posture.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LegMassPoints {
+    pub hip_m: Point3<f64>,
+    pub thigh_m: Point3<f64>,
+    pub shank_m: Point3<f64>,
+    pub sensor_m: Point3<f64>,
+    pub wheel_m: Point3<f64>,
+}
+
+/// Masses of one leg's parts, kg.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LegMasses {
+    pub hip_kg: f64,
+    pub thigh_kg: f64,
+    pub shank_kg: f64,
+    pub sensor_kg: f64,
+    pub wheel_kg: f64,
+}
+
+impl LegMasses {
+    /// Leg links without the wheel.
+    pub fn links_kg(&self) -> f64 {
+        self.hip_kg + self.thigh_kg + self.shank_kg + self.sensor_kg
+    }
+}
+
+/// The whole robot's geometry and mass distribution.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RobotModel {
+    pub legs: [LegGeometry; 4],
+    pub sensor: ForceSensor,
+    pub leg_masses: LegMasses,
+    pub body_mass_kg: f64,
+    pub chassis_size_m: Vector3<f64>,
+    pub wheel_radius_m: f64,
+    pub wheel_width_m: f64,
+    pub gravity_m_s2: f64,
+}
+
+impl RobotModel {
+    /// Builds the model from a validated configuration.
+    pub fn from_config(c: &Config) -> RobotModel {
+        let deg = |a: [f64; 2]| JointLimits {
+            min_rad: a[0].to_radians(),
+            max_rad: a[1].to_radians(),
+        };
+        let legs = LegId::ALL.map(|leg| {
+            let front = leg.is_front();
+            let right = leg.is_right();
+            let sx = if front { 1.0 } else { -1.0 };
+            let sy = if right { -1.0 } else { 1.0 };
+            let nominal = if front {
+                c.leg.front_nominal_deg
+            } else {
+                c.leg.rear_nominal_deg
+            };
+            LegGeometry {
+                leg,
+                hip_in_platform_m: Vector3::new(
+                    sx * c.chassis.hip_offset_x_m,
+                    sy * c.chassis.hip_offset_y_m,
+                    c.chassis.hip_offset_z_m,
+                ),
+                // Table I: L1 is + for legs 1 and 3 (right), − for legs 2 and 4 (left).
+                l1_m: if right { c.leg.l1_m } else { -c.leg.l1_m },
+                l2_m: c.leg.l2_m,
+                l3_m: c.leg.l3_m,
+                knee: if front {
+                    KneeBend::Negative
+                } else {
+                    KneeBend::Positive
+                },
+                limits: [
+                    deg(c.leg.abduction_limits_deg),
+                    deg(c.leg.hip_pitch_limits_deg),
+                    deg(if front {
+                        c.leg.front_knee_limits_deg
+                    } else {
+                        c.leg.rear_knee_limits_deg
+                    }),
+                ],
+                nominal: JointAngles::new(
+                    nominal[0].to_radians(),
+                    nominal[1].to_radians(),
+                    nominal[2].to_radians(),
+                ),
+            }
+        });
+        RobotModel {
+            legs,
+            sensor: ForceSensor::from_config(&c.sensor),
+            leg_masses: LegMasses {
+                hip_kg: c.leg.hip_mass_kg,
+                thigh_kg: c.leg.thigh_mass_kg,
+                shank_kg: c.leg.shank_mass_kg,
+                sensor_kg: c.leg.sensor_mass_kg,
+                wheel_kg: c.wheel.mass_kg,
+            },
+            body_mass_kg: c.chassis.body_mass_kg,
+            chassis_size_m: Vector3::from(c.chassis.size_m),
+            wheel_radius_m: c.wheel.radius_m,
+            wheel_width_m: c.wheel.width_m,
+            gravity_m_s2: c.environment.gravity_m_s2,
+        }
+    }
+
+    /// The geometry of one leg.
+    pub fn leg(&self, leg: LegId) -> &LegGeometry {
+        &self.legs[leg.index()]
+    }
+
+    /// The nominal joint angles of all legs.
+    pub fn nominal_angles(&self) -> [JointAngles; 4] {
+        self.legs.each_ref().map(|l| l.nominal)
+    }
+
+    /// The nominal ankle positions in {P}.
+    pub fn nominal_ankles(&self) -> [Point3<f64>; 4] {
+        self.legs
+            .each_ref()
+            .map(|l| l.ankle_in_platform(&l.nominal))
+    }
+
+    /// Chassis with legs, without wheels (the paper's 7 kg).
+    pub fn chassis_with_legs_kg(&self) -> f64 {
+        self.body_mass_kg + 4.0 * self.leg_masses.links_kg()
+    }
+
+    /// Everything, wheels included.
+    pub fn total_mass_kg(&self) -> f64 {
+        self.chassis_with_legs_kg() + 4.0 * self.leg_masses.wheel_kg
+    }
+
+    /// The whole robot's weight, N.
+    pub fn total_weight_n(&self) -> f64 {
+        self.total_mass_kg() * self.gravity_m_s2
+    }
+
+    /// The distance from the sensor's torsion pivot to the ankle at rest, `r + L0`.
+    pub fn sensor_arm_at_rest_m(&self) -> f64 {
+        self.sensor.lever_m + self.sensor.rest_length_m
+    }
+
+    /// Where one leg's masses sit in {P}: the hip link halfway from {0} to {2}, the thigh at the
+    /// middle of L2, the shank at the middle of its rigid part (knee to torsion pivot), the
+    /// sensor halfway from the pivot to the ankle, the wheel at the ankle.
+    pub fn leg_mass_points(&self, leg: LegId, q: &JointAngles) -> LegMassPoints {
+        let g = self.leg(leg);
+        let frames = g.frames_in_platform(q);
+        let hip0 = Point3::from(g.hip_in_platform_m);
+        let f2 = Point3::from(frames[1].translation.vector);
+        let knee = Point3::from(frames[2].translation.vector);
+        let ankle = Point3::from(frames[3].translation.vector);
+        let arm = self.sensor_arm_at_rest_m();
+        let shank_dir = (ankle - knee) / g.l3_m;
+        let pivot = ankle - shank_dir * arm;
+        LegMassPoints {
+            hip_m: nalgebra::center(&hip0, &f2),
+            thigh_m: nalgebra::center(&f2, &knee),
+            shank_m: nalgebra::center(&knee, &pivot),
+            sensor_m: nalgebra::center(&pivot, &ankle),
+            wheel_m: ankle,
+        }
+    }
+
+    /// The whole robot's centre of gravity in {P} (chassis body at the origin, every leg link and
+    /// wheel at its pose for the joint angles `q`), with its mass.
+    pub fn centre_of_gravity(&self, q: &[JointAngles; 4]) -> (Point3<f64>, f64) {
+        let m = &self.leg_masses;
+        let mut moment = Vector3::zeros();
+        for leg in LegId::ALL {
+            let p = self.leg_mass_points(leg, &q[leg.index()]);
+            moment += p.hip_m.coords * m.hip_kg
+                + p.thigh_m.coords * m.thigh_kg
+                + p.shank_m.coords * m.shank_kg
+                + p.sensor_m.coords * m.sensor_kg
+                + p.wheel_m.coords * m.wheel_kg;
+        }
+        let total = self.total_mass_kg();
+        (Point3::from(moment / total), total)
+    }
+
+    /// The centre of gravity projected on the ground plane, in {W} axes with origin at the
+    /// chassis centre, for platform roll and pitch.
+    pub fn centre_of_gravity_ground(
+        &self,
+        q: &[JointAngles; 4],
+        roll_rad: f64,
+        pitch_rad: f64,
+    ) -> Point2<f64> {
+        let (cog, _) = self.centre_of_gravity(q);
+        let w = crate::kinematics::world_from_platform(roll_rad, pitch_rad) * cog;
+        Point2::new(w.x, w.y)
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn masses_match_the_paper() {
+        let m = RobotModel::from_config(&Config::default());
+        assert!((m.chassis_with_legs_kg() - 7.0).abs() < 1e-12);
+        assert!((m.total_mass_kg() - 11.0).abs() < 1e-12);
+        assert!((m.chassis_with_legs_kg() * 9.8 - 68.6).abs() < 1e-9);
+    }
+
+    #[test]
+    fn nominal_cog_is_centred_and_low() {
+        let m = RobotModel::from_config(&Config::default());
+        let (cog, mass) = m.centre_of_gravity(&m.nominal_angles());
+        assert!((mass - 11.0).abs() < 1e-12);
+        // The nominal posture is symmetric front/rear and left/right.
+        assert!(cog.x.abs() < 1e-12 && cog.y.abs() < 1e-12, "{cog}");
+        // Four 1 kg wheels at z = −0.275 pull the CoG below the chassis centre.
+        let expected_wheels = 4.0 * -0.27535 / 11.0;
+        assert!(cog.z < expected_wheels, "{cog}");
+    }
+
+    #[test]
+    fn moving_one_leg_forward_moves_the_cog_forward() {
+        let m = RobotModel::from_config(&Config::default());
+        let mut q = m.nominal_angles();
+        let before = m.centre_of_gravity(&q).0;
+        q[2][1] += 0.3; // leg3 hip pitch forward
+        let after = m.centre_of_gravity(&q).0;
+        assert!(after.x > before.x + 1e-3, "{before} → {after}");
+    }
+}
