@@ -187,15 +187,17 @@ pub fn plan_support(
         BoundsMode::Kinematic => margin,
         BoundsMode::Paper => 0.0,
     };
-    let mut relocated = relocate(&ankles, &optimised);
-    let mut shift = mass_aware_shift(
-        model,
-        lifted,
-        &relocated,
-        angles,
-        &optimised.cop_m,
-        hold_margin,
-    )?;
+    let shift_for = |opt: &Redistribution| {
+        mass_aware_shift(
+            model,
+            lifted,
+            &relocate(&ankles, opt),
+            angles,
+            &opt.cop_m,
+            hold_margin,
+        )
+    };
+    let mut shift = shift_for(&optimised)?;
     if bounds_mode == BoundsMode::Kinematic {
         // Each pass shrinks the bounds by the reach lost at the new shift; the chase converges
         // geometrically (about ×0.7 a pass at a 30° margin, one or two passes at 20°).
@@ -216,15 +218,7 @@ pub fn plan_support(
             }
             problem.x_bounds_m = reach_bounds;
             optimised = optimise(&problem)?;
-            relocated = relocate(&ankles, &optimised);
-            shift = mass_aware_shift(
-                model,
-                lifted,
-                &relocated,
-                angles,
-                &optimised.cop_m,
-                hold_margin,
-            )?;
+            shift = shift_for(&optimised)?;
         }
     }
     if let Some((leg, e)) = shift.unreachable.first() {
@@ -233,6 +227,7 @@ pub fn plan_support(
         )));
     }
     let bounds = problem.x_bounds_m;
+    let relocated = relocate(&ankles, &optimised);
 
     // Push limit in the shifted frame: contacts on the ground plane, the free wheel at axle
     // height against the step face ahead of it.
