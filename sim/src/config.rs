@@ -25,6 +25,9 @@ pub struct Config {
     pub leg: LegConfig,
     pub sensor: SensorConfig,
     pub wheel: WheelConfig,
+    pub servo: ServoConfig,
+    pub sim: SimConfig,
+    pub terrain: TerrainConfig,
     pub planner: PlannerConfig,
     pub detection: DetectionConfig,
 }
@@ -83,6 +86,8 @@ pub struct SensorConfig {
     pub lever_m: f64,
     pub rest_length_m: f64,
     pub rest_angle_rad: f64,
+    pub linear_damping_n_s_per_m: f64,
+    pub torsional_damping_nm_s_per_rad: f64,
     pub extension_limits_m: [f64; 2],
     pub torsion_limits_rad: [f64; 2],
 }
@@ -94,6 +99,76 @@ pub struct WheelConfig {
     pub radius_m: f64,
     pub width_m: f64,
     pub mass_kg: f64,
+    pub shape: WheelShape,
+}
+
+/// The wheel's collision shape in the plant.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WheelShape {
+    /// A sphere of the wheel radius: one contact point.
+    Ball,
+    /// A cylinder of the wheel radius and width along the axle.
+    Cylinder,
+}
+
+/// `[servo]`: the joint servos (PD + velocity feed-forward + torque limit).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServoConfig {
+    pub hip_kp_nm_per_rad: f64,
+    pub hip_kd_nm_s_per_rad: f64,
+    pub hip_max_torque_nm: f64,
+    pub knee_kp_nm_per_rad: f64,
+    pub knee_kd_nm_s_per_rad: f64,
+    pub knee_max_torque_nm: f64,
+    pub wheel_kp_nm_per_rad: f64,
+    pub wheel_kd_nm_s_per_rad: f64,
+    pub wheel_max_torque_nm: f64,
+    pub out_of_range: OutOfRange,
+}
+
+/// What the servos do with a target beyond the joint limits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OutOfRange {
+    /// Move to the nearest limit.
+    Clamp,
+    /// Keep the last accepted target.
+    Refuse,
+}
+
+/// `[sim]`: the plant's integration and measurement model.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimConfig {
+    pub time_step_s: f64,
+    pub solver_substeps: u32,
+    pub link_radius_m: f64,
+    pub seed: u64,
+    pub encoder_noise_rad: f64,
+    pub encoder_resolution_rad: f64,
+    pub spring_extension_noise_m: f64,
+    pub spring_torsion_noise_rad: f64,
+    pub imu_noise_rad: f64,
+}
+
+/// `[terrain]`: flat ground and steps.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TerrainConfig {
+    pub ground_size_m: [f64; 2],
+    #[serde(default)]
+    pub steps: Vec<StepConfig>,
+}
+
+/// `[[terrain.steps]]`: one box standing on the ground.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StepConfig {
+    pub start_x_m: f64,
+    pub height_m: f64,
+    pub length_m: f64,
 }
 
 /// How the redistribution optimiser bounds the support legs' x coordinates (section V.A).
@@ -438,6 +513,14 @@ impl Validator<'_> {
         self.positive("sensor.lever_m", s.lever_m)?;
         self.positive("sensor.rest_length_m", s.rest_length_m)?;
         self.finite("sensor.rest_angle_rad", s.rest_angle_rad)?;
+        self.non_negative(
+            "sensor.linear_damping_n_s_per_m",
+            s.linear_damping_n_s_per_m,
+        )?;
+        self.non_negative(
+            "sensor.torsional_damping_nm_s_per_rad",
+            s.torsional_damping_nm_s_per_rad,
+        )?;
         self.range("sensor.extension_limits_m", s.extension_limits_m)?;
         self.range("sensor.torsion_limits_rad", s.torsion_limits_rad)?;
         if s.lever_m + s.rest_length_m + s.extension_limits_m[1] >= l.l3_m {
@@ -460,6 +543,59 @@ impl Validator<'_> {
         self.positive("wheel.radius_m", w.radius_m)?;
         self.positive("wheel.width_m", w.width_m)?;
         self.positive("wheel.mass_kg", w.mass_kg)?;
+
+        let sv = &c.servo;
+        for (key, v) in [
+            ("servo.hip_kp_nm_per_rad", sv.hip_kp_nm_per_rad),
+            ("servo.hip_max_torque_nm", sv.hip_max_torque_nm),
+            ("servo.knee_kp_nm_per_rad", sv.knee_kp_nm_per_rad),
+            ("servo.knee_max_torque_nm", sv.knee_max_torque_nm),
+            ("servo.wheel_kp_nm_per_rad", sv.wheel_kp_nm_per_rad),
+            ("servo.wheel_max_torque_nm", sv.wheel_max_torque_nm),
+        ] {
+            self.positive(key, v)?;
+        }
+        for (key, v) in [
+            ("servo.hip_kd_nm_s_per_rad", sv.hip_kd_nm_s_per_rad),
+            ("servo.knee_kd_nm_s_per_rad", sv.knee_kd_nm_s_per_rad),
+            ("servo.wheel_kd_nm_s_per_rad", sv.wheel_kd_nm_s_per_rad),
+        ] {
+            self.non_negative(key, v)?;
+        }
+
+        let sim = &c.sim;
+        self.positive("sim.time_step_s", sim.time_step_s)?;
+        if sim.time_step_s > 0.01 {
+            return Err(self.err(
+                "sim.time_step_s",
+                format!(
+                    "{} s is too coarse for the spring sensor (at most 0.01 s)",
+                    sim.time_step_s
+                ),
+            ));
+        }
+        if sim.solver_substeps == 0 || sim.solver_substeps > 64 {
+            return Err(self.err("sim.solver_substeps", "must be 1 to 64"));
+        }
+        self.positive("sim.link_radius_m", sim.link_radius_m)?;
+        for (key, v) in [
+            ("sim.encoder_noise_rad", sim.encoder_noise_rad),
+            ("sim.encoder_resolution_rad", sim.encoder_resolution_rad),
+            ("sim.spring_extension_noise_m", sim.spring_extension_noise_m),
+            ("sim.spring_torsion_noise_rad", sim.spring_torsion_noise_rad),
+            ("sim.imu_noise_rad", sim.imu_noise_rad),
+        ] {
+            self.non_negative(key, v)?;
+        }
+
+        let t = &c.terrain;
+        self.positive("terrain.ground_size_m[0]", t.ground_size_m[0])?;
+        self.positive("terrain.ground_size_m[1]", t.ground_size_m[1])?;
+        for (i, st) in t.steps.iter().enumerate() {
+            self.finite(&format!("terrain.steps[{i}].start_x_m"), st.start_x_m)?;
+            self.positive(&format!("terrain.steps[{i}].height_m"), st.height_m)?;
+            self.positive(&format!("terrain.steps[{i}].length_m"), st.length_m)?;
+        }
 
         let p = &c.planner;
         self.non_negative("planner.knee_margin_deg", p.knee_margin_deg)?;

@@ -5,13 +5,17 @@
 
 pub mod config;
 pub mod kinematics;
+pub mod plant;
 pub mod robot;
 pub mod sensor;
 pub mod stability;
+pub mod terrain;
 
-pub use config::{BoundsMode, Config, ConfigError};
+pub use config::{BoundsMode, Config, ConfigError, OutOfRange, WheelShape};
 pub use hwlv_protocol::LegId;
 pub use kinematics::{IkError, IkSolution, JointAngles, LegGeometry};
+pub use plant::{Plant, PlantError};
 pub use robot::RobotModel;
 pub use sensor::{ForceSensor, SpringDeflection};
 pub use stability::{centre_of_pressure, SupportPolygon};
+pub use terrain::Terrain;

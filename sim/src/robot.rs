@@ -14,7 +14,10 @@ pub struct LegMassPoints {
     pub hip_m: Point3<f64>,
     pub thigh_m: Point3<f64>,
     pub shank_m: Point3<f64>,
-    pub sensor_m: Point3<f64>,
+    /// The sensor's torsion arm (pivot to prismatic joint, length r), half the sensor mass.
+    pub sensor_arm_m: Point3<f64>,
+    /// The sensor's slider (prismatic joint to ankle, length L0), the other half.
+    pub sensor_slider_m: Point3<f64>,
     pub wheel_m: Point3<f64>,
 }
 
@@ -154,7 +157,8 @@ impl RobotModel {
 
     /// Where one leg's masses sit in {P}: the hip link halfway from {0} to {2}, the thigh at the
     /// middle of L2, the shank at the middle of its rigid part (knee to torsion pivot), the
-    /// sensor halfway from the pivot to the ankle, the wheel at the ankle.
+    /// sensor's arm and slider at their middles (half the sensor mass each), the wheel at the
+    /// ankle. The plant puts its bodies' centres of mass at these points.
     pub fn leg_mass_points(&self, leg: LegId, q: &JointAngles) -> LegMassPoints {
         let g = self.leg(leg);
         let frames = g.frames_in_platform(q);
@@ -165,13 +169,38 @@ impl RobotModel {
         let arm = self.sensor_arm_at_rest_m();
         let shank_dir = (ankle - knee) / g.l3_m;
         let pivot = ankle - shank_dir * arm;
+        let slider_top = pivot + shank_dir * self.sensor.lever_m;
         LegMassPoints {
             hip_m: nalgebra::center(&hip0, &f2),
             thigh_m: nalgebra::center(&f2, &knee),
             shank_m: nalgebra::center(&knee, &pivot),
-            sensor_m: nalgebra::center(&pivot, &ankle),
+            sensor_arm_m: nalgebra::center(&pivot, &slider_top),
+            sensor_slider_m: nalgebra::center(&slider_top, &ankle),
             wheel_m: ankle,
         }
+    }
+
+    /// The ankle (wheel axle) in {P} from the joint encoders *and* the sensor's two spring
+    /// deflections: the shank's rigid part to the torsion pivot, the arm turned by the torsion
+    /// (θ − θ0 about −z4, section III.C), then the spring at its measured length `L0 + ext`.
+    /// With springs at rest this is [`LegGeometry::ankle_in_platform`].
+    pub fn ankle_with_deflection(
+        &self,
+        leg: LegId,
+        q: &JointAngles,
+        d: &crate::sensor::SpringDeflection,
+    ) -> Point3<f64> {
+        let g = self.leg(leg);
+        let frames = g.frames_in_platform(q);
+        let knee = Point3::from(frames[2].translation.vector);
+        let x3 = frames[2].rotation * Vector3::x();
+        let z3 = frames[2].rotation * Vector3::z();
+        let pivot = knee + x3 * (g.l3_m - self.sensor_arm_at_rest_m());
+        let turned = nalgebra::UnitQuaternion::from_axis_angle(
+            &nalgebra::Unit::new_normalize(-z3),
+            d.torsion_rad,
+        ) * x3;
+        pivot + turned * (self.sensor_arm_at_rest_m() + d.extension_m)
     }
 
     /// The whole robot's centre of gravity in {P} (chassis body at the origin, every leg link and
@@ -184,7 +213,7 @@ impl RobotModel {
             moment += p.hip_m.coords * m.hip_kg
                 + p.thigh_m.coords * m.thigh_kg
                 + p.shank_m.coords * m.shank_kg
-                + p.sensor_m.coords * m.sensor_kg
+                + (p.sensor_arm_m.coords + p.sensor_slider_m.coords) * (0.5 * m.sensor_kg)
                 + p.wheel_m.coords * m.wheel_kg;
         }
         let total = self.total_mass_kg();

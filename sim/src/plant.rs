@@ -1,0 +1,935 @@
+//! The plant: the paper's robot as a rapier simulation.
+//!
+//! Structure (chosen by measurement, BENCHMARKS.md): the chassis is a free rigid body; each leg is
+//! one reduced-coordinate multibody rooted at its hip link, joined to the chassis by an impulse
+//! revolute joint (θ1). Inside the multibody: hip pitch θ2, knee θ3, the sensor's torsion
+//! revolute and prismatic joints, and the wheel joint. All forces come from contacts, joint
+//! servos and the two physical springs of each sensor; nothing is written into the plant as a
+//! formula of the answer.
+//!
+//! - Servos (θ2, θ3, wheel): PD on position with velocity feed-forward and a torque limit,
+//!   realised as the multibody's implicit joint spring and damper whose rest point is placed so
+//!   that the spring-damper torque equals the saturated PD torque (stable on light links).
+//! - Servo θ1: rapier's force-based joint motor with the same gains and torque limit.
+//! - Sensor springs: implicit joint springs with the config's stiffness and rest, and end stops.
+//! - Wheel: a velocity servo (torque from the rate error, torque-limited); the brake is a
+//!   position servo holding the angle where it engaged; `Free` applies no torque.
+//!
+//! Frames: world z up, x the drive direction; the robot starts at x = y = 0 on the terrain.
+
+use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use rapier3d::prelude::*;
+use rapier3d::utils::OrthonormalBasis;
+
+use hwlv_protocol as proto;
+
+use crate::config::{Config, OutOfRange, WheelShape};
+use crate::kinematics::JointAngles;
+use crate::robot::RobotModel;
+use crate::terrain::{Terrain, GROUND_THICKNESS_M};
+use crate::LegId;
+
+/// The wheel joint turns about z4, which points to the robot's right (−y) in the nominal
+/// posture; forward rolling is a negative turn about z4. Encoders and commands use forward = +.
+const WHEEL_SIGN: f64 = -1.0;
+
+/// Collision group of the terrain.
+const TERRAIN_GROUP: Group = Group::GROUP_1;
+/// Collision group of every robot part: robot parts touch the terrain, never each other.
+const ROBOT_GROUP: Group = Group::GROUP_2;
+
+/// Why the plant could not be built.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum PlantError {
+    #[error("robot id: {0}")]
+    RobotId(String),
+    #[error("rapier refused the {0} joint")]
+    Joint(&'static str),
+}
+
+/// Counts of targets the plant refused or clamped.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct TargetCounts {
+    /// Non-finite targets (or, with `servo.out_of_range = "refuse"`, targets beyond the limits).
+    pub refused: u64,
+    /// Targets moved onto a joint limit.
+    pub clamped: u64,
+}
+
+/// Handles of one leg's parts.
+#[derive(Clone, Debug)]
+struct LegParts {
+    /// hip, thigh, shank, sensor arm, sensor slider, wheel.
+    bodies: [RigidBodyHandle; 6],
+    wheel_collider: ColliderHandle,
+    hip_joint: ImpulseJointHandle,
+    /// Multibody joints: θ2, θ3, torsion, prismatic, wheel.
+    mb_joints: [MultibodyJointHandle; 5],
+    /// Joint angles at build time (multibody coordinates count from here).
+    q_build: JointAngles,
+    /// Hip abduction axis in the chassis frame.
+    hip_axis_local: Vector3<f64>,
+}
+
+/// One servo's state: its accepted target and, for the wheel, the integrated angle target.
+#[derive(Clone, Debug)]
+struct LegServo {
+    position_rad: [f64; 3],
+    velocity_rad_s: [f64; 3],
+    wheel: proto::WheelCommand,
+    wheel_target_rad: f64,
+}
+
+/// A small, seeded, portable PRNG (splitmix64) for the measurement noise.
+#[derive(Clone, Debug)]
+struct Noise {
+    state: u64,
+}
+
+impl Noise {
+    fn next_u64(&mut self) -> u64 {
+        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    fn uniform(&mut self) -> f64 {
+        ((self.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+
+    /// A standard normal sample (Box-Muller).
+    fn gaussian(&mut self) -> f64 {
+        let (u1, u2) = (self.uniform(), self.uniform());
+        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+    }
+
+    /// `value` with noise of standard deviation `sigma`, quantised to `step` (0: none).
+    fn measure(&mut self, value: f64, sigma: f64, step: f64) -> f64 {
+        let v = if sigma > 0.0 {
+            value + sigma * self.gaussian()
+        } else {
+            value
+        };
+        if step > 0.0 {
+            (v / step).round() * step
+        } else {
+            v
+        }
+    }
+}
+
+/// The simulated robot and its terrain.
+pub struct Plant {
+    model: RobotModel,
+    config: Config,
+    robot: proto::RobotId,
+    gravity: Vector,
+    params: IntegrationParameters,
+    pipeline: PhysicsPipeline,
+    islands: IslandManager,
+    broad_phase: DefaultBroadPhase,
+    narrow_phase: NarrowPhase,
+    bodies: RigidBodySet,
+    colliders: ColliderSet,
+    impulse_joints: ImpulseJointSet,
+    multibody_joints: MultibodyJointSet,
+    soft_bodies: SoftBodySet,
+    ccd: CCDSolver,
+    chassis: RigidBodyHandle,
+    chassis_collider: ColliderHandle,
+    terrain_colliders: Vec<ColliderHandle>,
+    legs: [LegParts; 4],
+    servos: [LegServo; 4],
+    noise: Noise,
+    tick: u64,
+    counts: TargetCounts,
+    /// The torques the servos asked for in the last step (θ1, θ2, θ3, wheel), after the limits.
+    torques: [[f64; 4]; 4],
+}
+
+fn v32(v: &Vector3<f64>) -> Vector {
+    Vector::new(v.x as f32, v.y as f32, v.z as f32)
+}
+
+fn v64(v: Vector) -> Vector3<f64> {
+    Vector3::new(v.x as f64, v.y as f64, v.z as f64)
+}
+
+fn pose_of(p: &Pose) -> proto::Pose {
+    let q = p.rotation;
+    proto::Pose {
+        position_m: [
+            p.translation.x as f64,
+            p.translation.y as f64,
+            p.translation.z as f64,
+        ],
+        orientation_xyzw: [q.x as f64, q.y as f64, q.z as f64, q.w as f64],
+    }
+}
+
+fn isometry_of(p: &Pose) -> Isometry3<f64> {
+    let q = p.rotation;
+    Isometry3::from_parts(
+        Translation3::new(
+            p.translation.x as f64,
+            p.translation.y as f64,
+            p.translation.z as f64,
+        ),
+        UnitQuaternion::from_quaternion(Quaternion::new(
+            q.w as f64, q.x as f64, q.y as f64, q.z as f64,
+        )),
+    )
+}
+
+/// The angle of rotation `q` about `axis` (unit), assuming `q` turns about that axis.
+fn twist_angle(q: &UnitQuaternion<f64>, axis: &Vector3<f64>) -> f64 {
+    let v = Vector3::new(q.i, q.j, q.k);
+    2.0 * v.dot(axis).atan2(q.w)
+}
+
+impl Plant {
+    /// Builds the robot in its nominal posture, standing on `terrain` at x = y = 0.
+    pub fn new(config: &Config, terrain: &Terrain) -> Result<Plant, PlantError> {
+        let model = RobotModel::from_config(config);
+        let robot = proto::RobotId::new(config.robot.id.clone())
+            .map_err(|e| PlantError::RobotId(e.to_string()))?;
+        let mut bodies = RigidBodySet::new();
+        let mut colliders = ColliderSet::new();
+        let mut impulse_joints = ImpulseJointSet::new();
+        let mut multibody_joints = MultibodyJointSet::new();
+        let friction = config.environment.ground_friction as f32;
+        let robot_groups =
+            InteractionGroups::new(ROBOT_GROUP, TERRAIN_GROUP, InteractionTestMode::And);
+        let terrain_groups =
+            InteractionGroups::new(TERRAIN_GROUP, ROBOT_GROUP, InteractionTestMode::And);
+
+        // Terrain: one fixed body, one box per step (no seams on any tread).
+        let ground = bodies.insert(RigidBodyBuilder::fixed());
+        let mut terrain_colliders = Vec::new();
+        let [gx, gy] = terrain.ground_size_m;
+        terrain_colliders.push(
+            colliders.insert_with_parent(
+                ColliderBuilder::cuboid(
+                    (gx / 2.0) as f32,
+                    (gy / 2.0) as f32,
+                    (GROUND_THICKNESS_M / 2.0) as f32,
+                )
+                .translation(Vector::new(0.0, 0.0, (-GROUND_THICKNESS_M / 2.0) as f32))
+                .friction(friction)
+                .collision_groups(terrain_groups),
+                ground,
+                &mut bodies,
+            ),
+        );
+        for s in &terrain.steps {
+            terrain_colliders.push(
+                colliders.insert_with_parent(
+                    ColliderBuilder::cuboid(
+                        (s.length_m / 2.0) as f32,
+                        (gy / 2.0) as f32,
+                        (s.height_m / 2.0) as f32,
+                    )
+                    .translation(Vector::new(
+                        (s.start_x_m + s.length_m / 2.0) as f32,
+                        0.0,
+                        (s.height_m / 2.0) as f32,
+                    ))
+                    .friction(friction)
+                    .collision_groups(terrain_groups),
+                    ground,
+                    &mut bodies,
+                ),
+            );
+        }
+
+        // Chassis at the height where the nominal wheels just touch the terrain under them.
+        let q0 = model.nominal_angles();
+        let ankles = model.nominal_ankles();
+        let lowest = ankles.iter().map(|a| a.z).fold(f64::INFINITY, f64::min);
+        let under = ankles
+            .iter()
+            .map(|a| terrain.height_at(a.x))
+            .fold(0.0, f64::max);
+        let z0 = under - lowest + model.wheel_radius_m + 1e-4;
+        let world_from_platform = Isometry3::translation(0.0, 0.0, z0);
+        let half = model.chassis_size_m / 2.0;
+        let chassis = bodies.insert(
+            RigidBodyBuilder::dynamic()
+                .translation(Vector::new(0.0, 0.0, z0 as f32))
+                .can_sleep(false),
+        );
+        let chassis_collider = colliders.insert_with_parent(
+            ColliderBuilder::cuboid(half.x as f32, half.y as f32, half.z as f32)
+                .mass(model.body_mass_kg as f32)
+                .friction(friction)
+                .collision_groups(robot_groups),
+            chassis,
+            &mut bodies,
+        );
+
+        let servo = &config.servo;
+        let link_r = config.sim.link_radius_m as f32;
+        let mut legs = Vec::with_capacity(4);
+        for leg in LegId::ALL {
+            let g = model.leg(leg);
+            let q = q0[leg.index()];
+            let frames = g.frames_in_platform(&q);
+            let mass = model.leg_mass_points(leg, &q);
+            let hip0 = Point3::from(g.hip_in_platform_m);
+            let f2 = Point3::from(frames[1].translation.vector);
+            let knee = Point3::from(frames[2].translation.vector);
+            let ankle = Point3::from(frames[3].translation.vector);
+            let shank_dir = (ankle - knee) / g.l3_m;
+            let pivot = ankle - shank_dir * model.sensor_arm_at_rest_m();
+            let slider_top = pivot + shank_dir * model.sensor.lever_m;
+            let w = |p: &Point3<f64>| world_from_platform * p;
+            // Joint axes in the world at build time: z0 = x_P for θ1; z2 (= z3 = z4) for the
+            // rest; x4 along the shank for the prismatic joint.
+            let axis_hip = Vector3::x();
+            let axis_knee = frames[1].rotation * Vector3::z();
+            let axis_shank = shank_dir;
+            // Every body starts axis-aligned with its origin at its joint, so each joint's axis
+            // and anchor are the same vectors in both bodies' frames.
+            let mk_body = |bodies: &mut RigidBodySet, origin: &Point3<f64>| {
+                bodies.insert(
+                    RigidBodyBuilder::dynamic()
+                        .translation(v32(&w(origin).coords))
+                        .can_sleep(false),
+                )
+            };
+            let capsule = |from: &Point3<f64>, to: &Point3<f64>, origin: &Point3<f64>, kg: f64| {
+                let a = v32(&(from - origin));
+                let b = v32(&(to - origin));
+                ColliderBuilder::capsule_from_endpoints(a, b, link_r)
+                    .mass(kg as f32)
+                    .friction(friction)
+                    .collision_groups(robot_groups)
+            };
+            let half_sensor = model.leg_masses.sensor_kg / 2.0;
+            let hip = mk_body(&mut bodies, &hip0);
+            colliders.insert_with_parent(
+                capsule(&hip0, &f2, &hip0, model.leg_masses.hip_kg),
+                hip,
+                &mut bodies,
+            );
+            let thigh = mk_body(&mut bodies, &f2);
+            colliders.insert_with_parent(
+                capsule(&f2, &knee, &f2, model.leg_masses.thigh_kg),
+                thigh,
+                &mut bodies,
+            );
+            let shank = mk_body(&mut bodies, &knee);
+            colliders.insert_with_parent(
+                capsule(&knee, &pivot, &knee, model.leg_masses.shank_kg),
+                shank,
+                &mut bodies,
+            );
+            let arm = mk_body(&mut bodies, &pivot);
+            colliders.insert_with_parent(
+                capsule(&pivot, &slider_top, &pivot, half_sensor),
+                arm,
+                &mut bodies,
+            );
+            let slider = mk_body(&mut bodies, &slider_top);
+            colliders.insert_with_parent(
+                capsule(&slider_top, &ankle, &slider_top, half_sensor),
+                slider,
+                &mut bodies,
+            );
+            let wheel = mk_body(&mut bodies, &ankle);
+            let r = model.wheel_radius_m as f32;
+            let wheel_shape = match config.wheel.shape {
+                WheelShape::Ball => ColliderBuilder::ball(r),
+                // Rapier's cylinder runs along y; the axle is z4, along −y at θ1 = 0.
+                WheelShape::Cylinder => {
+                    ColliderBuilder::cylinder((model.wheel_width_m / 2.0) as f32, r)
+                }
+            };
+            let wheel_collider = colliders.insert_with_parent(
+                wheel_shape
+                    .mass(model.leg_masses.wheel_kg as f32)
+                    .friction(friction)
+                    .collision_groups(robot_groups),
+                wheel,
+                &mut bodies,
+            );
+            debug_assert!((mass.wheel_m - ankle).norm() < 1e-12);
+
+            // θ1: impulse joint chassis → hip, force-based PD motor with a torque limit.
+            let hip_joint = RevoluteJointBuilder::new(v32(&axis_hip))
+                .local_anchor1(v32(&hip0.coords))
+                .local_anchor2(Vector::ZERO)
+                .limits([
+                    (g.limits[0].min_rad - q[0]) as f32,
+                    (g.limits[0].max_rad - q[0]) as f32,
+                ])
+                .motor_model(MotorModel::ForceBased)
+                .motor_position(
+                    0.0,
+                    servo.hip_kp_nm_per_rad as f32,
+                    servo.hip_kd_nm_s_per_rad as f32,
+                )
+                .motor_max_force(servo.hip_max_torque_nm as f32);
+            let hip_joint = impulse_joints.insert(chassis, hip, hip_joint, true);
+
+            let rel = |a: &Point3<f64>, b: &Point3<f64>| v32(&(a - b));
+            let revolute = |axis: &Vector3<f64>, anchor1: Vector, limits: Option<[f64; 2]>| {
+                let mut j = RevoluteJointBuilder::new(v32(axis))
+                    .local_anchor1(anchor1)
+                    .local_anchor2(Vector::ZERO);
+                if let Some(l) = limits {
+                    j = j.limits([l[0] as f32, l[1] as f32]);
+                }
+                j
+            };
+            let lim = |k: usize| Some([g.limits[k].min_rad - q[k], g.limits[k].max_rad - q[k]]);
+            let j_thigh = multibody_joints
+                .insert(
+                    hip,
+                    thigh,
+                    revolute(&axis_knee, rel(&f2, &hip0), lim(1)),
+                    true,
+                )
+                .ok_or(PlantError::Joint("hip pitch"))?;
+            let j_shank = multibody_joints
+                .insert(
+                    thigh,
+                    shank,
+                    revolute(&axis_knee, rel(&knee, &f2), lim(2)),
+                    true,
+                )
+                .ok_or(PlantError::Joint("knee"))?;
+            // Torsion coordinate φ about +z4; the paper's θ − θ0 = −φ (sensor.rs).
+            let tl = config.sensor.torsion_limits_rad;
+            let j_arm = multibody_joints
+                .insert(
+                    shank,
+                    arm,
+                    revolute(&axis_knee, rel(&pivot, &knee), Some([-tl[1], -tl[0]])),
+                    true,
+                )
+                .ok_or(PlantError::Joint("sensor torsion"))?;
+            let el = config.sensor.extension_limits_m;
+            let prismatic = PrismaticJointBuilder::new(v32(&axis_shank))
+                .local_anchor1(rel(&slider_top, &pivot))
+                .local_anchor2(Vector::ZERO)
+                .limits([el[0] as f32, el[1] as f32]);
+            let j_slider = multibody_joints
+                .insert(arm, slider, prismatic, true)
+                .ok_or(PlantError::Joint("sensor prismatic"))?;
+            let j_wheel = multibody_joints
+                .insert(
+                    slider,
+                    wheel,
+                    revolute(&axis_knee, rel(&ankle, &slider_top), None),
+                    true,
+                )
+                .ok_or(PlantError::Joint("wheel"))?;
+
+            legs.push(LegParts {
+                bodies: [hip, thigh, shank, arm, slider, wheel],
+                wheel_collider,
+                hip_joint,
+                mb_joints: [j_thigh, j_shank, j_arm, j_slider, j_wheel],
+                q_build: q,
+                hip_axis_local: axis_hip,
+            });
+        }
+        let legs: [LegParts; 4] = legs.try_into().map_err(|_| PlantError::Joint("leg"))?;
+
+        let servos = std::array::from_fn(|i| LegServo {
+            position_rad: [q0[i][0], q0[i][1], q0[i][2]],
+            velocity_rad_s: [0.0; 3],
+            wheel: proto::WheelCommand::Brake,
+            wheel_target_rad: 0.0,
+        });
+        let params = IntegrationParameters {
+            dt: config.sim.time_step_s as f32,
+            num_solver_iterations: config.sim.solver_substeps as usize,
+            ..Default::default()
+        };
+
+        let mut plant = Plant {
+            model,
+            config: config.clone(),
+            robot,
+            gravity: Vector::new(0.0, 0.0, -config.environment.gravity_m_s2 as f32),
+            params,
+            pipeline: PhysicsPipeline::new(),
+            islands: IslandManager::new(),
+            broad_phase: DefaultBroadPhase::default(),
+            narrow_phase: NarrowPhase::new(),
+            bodies,
+            colliders,
+            impulse_joints,
+            multibody_joints,
+            soft_bodies: SoftBodySet::new(),
+            ccd: CCDSolver::new(),
+            chassis,
+            chassis_collider,
+            terrain_colliders,
+            legs,
+            servos,
+            noise: Noise {
+                state: config.sim.seed,
+            },
+            tick: 0,
+            counts: TargetCounts::default(),
+            torques: [[0.0; 4]; 4],
+        };
+        plant.configure_springs();
+        Ok(plant)
+    }
+
+    /// The robot model the plant was built from.
+    pub fn model(&self) -> &RobotModel {
+        &self.model
+    }
+
+    /// Plant ticks so far.
+    pub fn tick(&self) -> u64 {
+        self.tick
+    }
+
+    /// Sim time, ns.
+    pub fn sim_time_ns(&self) -> u64 {
+        (self.tick as f64 * self.config.sim.time_step_s * 1e9).round() as u64
+    }
+
+    /// The torques the servos applied in the last step, per leg (θ1, θ2, θ3, wheel), N·m.
+    pub fn servo_torques(&self) -> [[f64; 4]; 4] {
+        self.torques
+    }
+
+    /// Targets refused or clamped so far.
+    pub fn target_counts(&self) -> TargetCounts {
+        self.counts
+    }
+
+    fn configure_springs(&mut self) {
+        let s = self.config.sensor.clone();
+        for leg in &self.legs {
+            let [_, _, j_arm, j_slider, _] = leg.mb_joints;
+            if let Some((mb, link)) = self.multibody_joints.get_mut(j_arm) {
+                // Angular axis x of the joint frame (the revolute axis): spatial index 3.
+                let dof = mb.link(link).map(|l| l.assembly_id());
+                if let Some(l) = mb.link_mut(link) {
+                    l.joint.set_spring(
+                        3,
+                        s.torsional_stiffness_nm_per_rad as f32,
+                        -s.rest_angle_rad as f32,
+                    );
+                }
+                if let Some(d) = dof.and_then(|d| mb.damping_mut().get_mut(d)) {
+                    *d = s.torsional_damping_nm_s_per_rad as f32;
+                }
+            }
+            if let Some((mb, link)) = self.multibody_joints.get_mut(j_slider) {
+                let dof = mb.link(link).map(|l| l.assembly_id());
+                if let Some(l) = mb.link_mut(link) {
+                    l.joint
+                        .set_spring(0, s.linear_stiffness_n_per_m as f32, 0.0);
+                }
+                if let Some(d) = dof.and_then(|d| mb.damping_mut().get_mut(d)) {
+                    *d = s.linear_damping_n_s_per_m as f32;
+                }
+            }
+        }
+    }
+
+    /// Sets every joint's servo target. Non-finite targets are refused (the servo keeps its
+    /// last target); targets beyond the joint limits are clamped or refused as the config says.
+    pub fn set_targets(&mut self, targets: &[proto::LegJointTarget; 4]) {
+        for leg in LegId::ALL {
+            let t = &targets[leg.index()];
+            let g = self.model.leg(leg).clone();
+            let servo = &mut self.servos[leg.index()];
+            for j in 0..3 {
+                let (p, v) = (t.position_rad[j], t.velocity_rad_s[j]);
+                if !(p.is_finite() && v.is_finite()) {
+                    self.counts.refused += 1;
+                    continue;
+                }
+                let lim = g.limits[j];
+                if p < lim.min_rad || p > lim.max_rad {
+                    match self.config.servo.out_of_range {
+                        OutOfRange::Refuse => {
+                            self.counts.refused += 1;
+                            continue;
+                        }
+                        OutOfRange::Clamp => {
+                            self.counts.clamped += 1;
+                            servo.position_rad[j] = p.clamp(lim.min_rad, lim.max_rad);
+                            servo.velocity_rad_s[j] = 0.0;
+                            continue;
+                        }
+                    }
+                }
+                servo.position_rad[j] = p;
+                servo.velocity_rad_s[j] = v;
+            }
+            match t.wheel {
+                proto::WheelCommand::Velocity { rad_s } if !rad_s.is_finite() => {
+                    self.counts.refused += 1
+                }
+                ref w => {
+                    if matches!(w, proto::WheelCommand::Brake)
+                        && !matches!(servo.wheel, proto::WheelCommand::Brake)
+                    {
+                        // The brake locks where it engages.
+                        servo.wheel_target_rad = f64::NAN;
+                    }
+                    servo.wheel = w.clone();
+                }
+            }
+        }
+    }
+
+    /// Joint coordinate `i` (spatial index) of a multibody joint, and its rate.
+    fn mb_coord(&self, h: MultibodyJointHandle, axis: usize) -> (f64, f64) {
+        match self.multibody_joints.get(h) {
+            Some((mb, link_id)) => match mb.link(link_id) {
+                Some(link) => {
+                    let q = link.joint().coords()[axis] as f64;
+                    let v = mb
+                        .joint_velocity(link)
+                        .iter()
+                        .next()
+                        .copied()
+                        .unwrap_or(0.0) as f64;
+                    (q, v)
+                }
+                None => (0.0, 0.0),
+            },
+            None => (0.0, 0.0),
+        }
+    }
+
+    /// θ1 from the chassis and hip bodies' relative rotation, and its rate.
+    fn hip_angle(&self, leg: &LegParts) -> (f64, f64) {
+        let c = &self.bodies[self.chassis];
+        let h = &self.bodies[leg.bodies[0]];
+        let rel = isometry_of(c.position()).rotation.inverse() * isometry_of(h.position()).rotation;
+        let angle = twist_angle(&rel, &leg.hip_axis_local);
+        let axis_world = isometry_of(c.position()).rotation * leg.hip_axis_local;
+        let rate = (v64(h.angvel()) - v64(c.angvel())).dot(&axis_world);
+        (leg.q_build[0] + angle, rate)
+    }
+
+    /// The true joint angles and rates of one leg (encoders before noise).
+    fn joint_state(&self, leg: &LegParts) -> ([f64; 3], [f64; 3]) {
+        let (q1, v1) = self.hip_angle(leg);
+        let (q2, v2) = self.mb_coord(leg.mb_joints[0], 3);
+        let (q3, v3) = self.mb_coord(leg.mb_joints[1], 3);
+        ([q1, leg.q_build[1] + q2, leg.q_build[2] + q3], [v1, v2, v3])
+    }
+
+    /// Applies the servo laws for this step (PD + feed-forward + torque limit).
+    fn apply_servos(&mut self) {
+        let sv = self.config.servo.clone();
+        for i in 0..4 {
+            let (q, v) = self.joint_state(&self.legs[i]);
+            let leg = self.legs[i].clone();
+            let servo = self.servos[i].clone();
+            // θ1: rapier motor on the impulse joint (target relative to the build posture).
+            let max1 = sv.hip_max_torque_nm;
+            self.torques[i][0] = (sv.hip_kp_nm_per_rad * (servo.position_rad[0] - q[0])
+                + sv.hip_kd_nm_s_per_rad * (servo.velocity_rad_s[0] - v[0]))
+                .clamp(-max1, max1);
+            if let Some(j) = self.impulse_joints.get_mut(leg.hip_joint, false) {
+                j.data.set_motor(
+                    JointAxis::AngX,
+                    (servo.position_rad[0] - leg.q_build[0]) as f32,
+                    servo.velocity_rad_s[0] as f32,
+                    sv.hip_kp_nm_per_rad as f32,
+                    sv.hip_kd_nm_s_per_rad as f32,
+                );
+                j.data.set_motor_max_force(JointAxis::AngX, max1 as f32);
+            }
+            // θ2, θ3: implicit spring-damper with a rest point that yields the saturated PD torque.
+            for (k, (kp, kd, tmax)) in [
+                (
+                    1usize,
+                    (
+                        sv.hip_kp_nm_per_rad,
+                        sv.hip_kd_nm_s_per_rad,
+                        sv.hip_max_torque_nm,
+                    ),
+                ),
+                (
+                    2usize,
+                    (
+                        sv.knee_kp_nm_per_rad,
+                        sv.knee_kd_nm_s_per_rad,
+                        sv.knee_max_torque_nm,
+                    ),
+                ),
+            ] {
+                let pd =
+                    kp * (servo.position_rad[k] - q[k]) + kd * (servo.velocity_rad_s[k] - v[k]);
+                let tau = pd.clamp(-tmax, tmax);
+                self.torques[i][k] = tau;
+                // kp (rest − q) − kd v = tau  ⇒  rest = q + (tau + kd v) / kp, in joint coords.
+                let rest = q[k] + (tau + kd * v[k]) / kp - leg.q_build[k];
+                self.set_mb_servo(leg.mb_joints[k - 1], kp, kd, rest);
+            }
+            // Wheel: angle target integrated from the commanded rate; brake holds. Worked in the
+            // encoder's sign (forward rolling positive), set on the joint's coordinate.
+            let (wq, wv) = self.wheel_state(&leg);
+            let s = &mut self.servos[i];
+            if s.wheel_target_rad.is_nan() {
+                s.wheel_target_rad = wq;
+            }
+            let (kp, kd, tmax) = (
+                sv.wheel_kp_nm_per_rad,
+                sv.wheel_kd_nm_s_per_rad,
+                sv.wheel_max_torque_nm,
+            );
+            let (stiff, damp, rest) = match s.wheel {
+                proto::WheelCommand::Free => {
+                    s.wheel_target_rad = wq;
+                    (0.0, 0.0, wq)
+                }
+                proto::WheelCommand::Brake => {
+                    let pd = kp * (s.wheel_target_rad - wq) - kd * wv;
+                    let tau = pd.clamp(-tmax, tmax);
+                    (kp, kd, wq + (tau + kd * wv) / kp)
+                }
+                proto::WheelCommand::Velocity { rad_s } => {
+                    // A velocity loop: torque from the rate error only, so wheels that roll at
+                    // slightly different rates do not wind up forces against each other.
+                    s.wheel_target_rad = wq;
+                    let tau = (kd * (rad_s - wv)).clamp(-tmax, tmax);
+                    (kp, kd, wq + (tau + kd * wv) / kp)
+                }
+            };
+            self.torques[i][3] = stiff * (rest - wq) - damp * wv;
+            self.set_mb_servo(leg.mb_joints[4], stiff, damp, WHEEL_SIGN * rest);
+        }
+    }
+
+    /// Wheel angle and rate, positive when the wheel rolls the leg forward.
+    fn wheel_state(&self, leg: &LegParts) -> (f64, f64) {
+        let (q, v) = self.mb_coord(leg.mb_joints[4], 3);
+        (WHEEL_SIGN * q, WHEEL_SIGN * v)
+    }
+
+    fn set_mb_servo(&mut self, h: MultibodyJointHandle, kp: f64, kd: f64, rest: f64) {
+        if let Some((mb, link_id)) = self.multibody_joints.get_mut(h) {
+            let dof = mb.link(link_id).map(|l| l.assembly_id());
+            if let Some(l) = mb.link_mut(link_id) {
+                l.joint.set_spring(3, kp as f32, rest as f32);
+            }
+            if let Some(dof) = dof {
+                if let Some(d) = mb.damping_mut().get_mut(dof) {
+                    *d = kd as f32;
+                }
+            }
+        }
+    }
+
+    /// Advances the simulation by one time step.
+    pub fn step(&mut self) {
+        self.apply_servos();
+        self.pipeline.step(
+            self.gravity,
+            &self.params,
+            &mut self.islands,
+            &mut self.broad_phase,
+            &mut self.narrow_phase,
+            &mut self.bodies,
+            &mut self.colliders,
+            &mut self.impulse_joints,
+            &mut self.multibody_joints,
+            &mut self.soft_bodies,
+            &mut self.ccd,
+            &(),
+            &(),
+        );
+        self.tick += 1;
+    }
+
+    fn header(&self) -> proto::Header {
+        proto::Header::new(self.robot.clone(), self.tick, self.sim_time_ns())
+    }
+
+    /// Chassis roll and pitch as eq. (2) defines them (`R = Rx(α) Ry(β)`), and their rates.
+    fn imu_truth(&self) -> proto::Imu {
+        let c = &self.bodies[self.chassis];
+        let r = isometry_of(c.position()).rotation.to_rotation_matrix();
+        let m = r.matrix();
+        let pitch = m[(0, 2)].clamp(-1.0, 1.0).asin();
+        let roll = (-m[(1, 2)]).atan2(m[(2, 2)]);
+        let w = v64(c.angvel());
+        proto::Imu {
+            roll_rad: roll,
+            pitch_rad: pitch,
+            roll_rate_rad_s: w.x,
+            pitch_rate_rad_s: w.y,
+        }
+    }
+
+    /// What the real robot measures now (encoders, spring deflections, IMU), with the
+    /// configured noise and quantisation.
+    pub fn sensors(&mut self) -> proto::SensorReadings {
+        let sim = self.config.sim.clone();
+        let mut legs: [proto::LegReading; 4] = Default::default();
+        for (i, leg) in self.legs.iter().enumerate() {
+            let (q, v) = self.joint_state(leg);
+            let (phi, _) = self.mb_coord(leg.mb_joints[2], 3);
+            let (ext, _) = self.mb_coord(leg.mb_joints[3], 0);
+            let (wq, wv) = self.wheel_state(leg);
+            legs[i] = proto::LegReading {
+                joint_angles_rad: [q[0], q[1], q[2]],
+                joint_rates_rad_s: v,
+                wheel_angle_rad: wq,
+                wheel_rate_rad_s: wv,
+                spring_extension_m: ext,
+                // The paper's θ − θ0 is measured about −z4.
+                spring_torsion_rad: -phi - self.config.sensor.rest_angle_rad,
+            };
+        }
+        let mut imu = self.imu_truth();
+        let n = &mut self.noise;
+        for l in &mut legs {
+            for a in &mut l.joint_angles_rad {
+                *a = n.measure(*a, sim.encoder_noise_rad, sim.encoder_resolution_rad);
+            }
+            l.wheel_angle_rad = n.measure(
+                l.wheel_angle_rad,
+                sim.encoder_noise_rad,
+                sim.encoder_resolution_rad,
+            );
+            l.spring_extension_m =
+                n.measure(l.spring_extension_m, sim.spring_extension_noise_m, 0.0);
+            l.spring_torsion_rad =
+                n.measure(l.spring_torsion_rad, sim.spring_torsion_noise_rad, 0.0);
+        }
+        imu.roll_rad = n.measure(imu.roll_rad, sim.imu_noise_rad, 0.0);
+        imu.pitch_rad = n.measure(imu.pitch_rad, sim.imu_noise_rad, 0.0);
+        proto::SensorReadings {
+            header: self.header(),
+            legs,
+            imu,
+        }
+    }
+
+    /// The force the terrain exerts on `collider` over the last step (normal and friction) and
+    /// the impulse-weighted contact point; `None` without contact.
+    fn terrain_force_on(&self, collider: ColliderHandle) -> Option<proto::Contact> {
+        let dt = self.config.sim.time_step_s;
+        let mut force = Vector3::zeros();
+        let mut point_sum = Vector3::zeros();
+        let mut weight = 0.0;
+        for pair in self.narrow_phase.contact_pairs_with(collider) {
+            let other = if pair.collider1 == collider {
+                pair.collider2
+            } else {
+                pair.collider1
+            };
+            if !self.terrain_colliders.contains(&other) {
+                continue;
+            }
+            // The normal points from collider1 to collider2; impulses push them apart.
+            let sign = if pair.collider1 == collider {
+                -1.0
+            } else {
+                1.0
+            };
+            let pose1 = self.colliders.get(pair.collider1).map(|c| *c.position());
+            for m in pair.manifolds() {
+                let n = m.data.normal;
+                let t1 = n.orthonormal_vector();
+                let t2 = n.cross(t1);
+                for p in &m.points {
+                    let imp = p.data.impulse as f64;
+                    let ti = p.data.tangent_impulse;
+                    // Friction impulses act against the tangent basis (checked: a wheel driven
+                    // backwards is pushed backwards by the ground while it accelerates).
+                    let normal = v64(n) * imp;
+                    let friction = v64(t1) * ti[0] as f64 + v64(t2) * ti[1] as f64;
+                    force += (normal - friction) * (sign / dt);
+                    if let Some(pose) = pose1 {
+                        let wp = v64(pose.transform_point(p.local_p1));
+                        point_sum += wp * imp;
+                        weight += imp;
+                    }
+                }
+            }
+        }
+        if weight <= 0.0 {
+            return None;
+        }
+        let point = point_sum / weight;
+        Some(proto::Contact {
+            force_n: [force.x, force.y, force.z],
+            point_m: [point.x, point.y, point.z],
+        })
+    }
+
+    /// Ground truth for the logger and the tests: poses, velocities, true contact forces.
+    pub fn truth(&self) -> proto::GroundTruth {
+        let c = &self.bodies[self.chassis];
+        let mut legs: [proto::LegTruth; 4] = Default::default();
+        for (i, leg) in self.legs.iter().enumerate() {
+            let b = &leg.bodies;
+            let poses = [b[0], b[1], b[2], b[4], b[5]].map(|h| pose_of(self.bodies[h].position()));
+            legs[i] = proto::LegTruth {
+                links: poses,
+                contact: self.terrain_force_on(leg.wheel_collider),
+            };
+        }
+        let mut terrain_contacts = 0;
+        let wheels: Vec<ColliderHandle> = self.legs.iter().map(|l| l.wheel_collider).collect();
+        for &t in &self.terrain_colliders {
+            for pair in self.narrow_phase.contact_pairs_with(t) {
+                let other = if pair.collider1 == t {
+                    pair.collider2
+                } else {
+                    pair.collider1
+                };
+                if !wheels.contains(&other)
+                    && !self.terrain_colliders.contains(&other)
+                    && pair.has_any_active_contact()
+                {
+                    terrain_contacts += 1;
+                }
+            }
+        }
+        proto::GroundTruth {
+            header: self.header(),
+            chassis: pose_of(c.position()),
+            chassis_linear_velocity_m_s: v64(c.linvel()).into(),
+            chassis_angular_velocity_rad_s: v64(c.angvel()).into(),
+            legs,
+            terrain_contacts,
+        }
+    }
+
+    /// The true joint angles of all legs (for tests comparing FK with the plant).
+    pub fn true_joint_angles(&self) -> [JointAngles; 4] {
+        std::array::from_fn(|i| {
+            let (q, _) = self.joint_state(&self.legs[i]);
+            JointAngles::new(q[0], q[1], q[2])
+        })
+    }
+
+    /// The chassis pose in the world (truth).
+    pub fn chassis_pose(&self) -> Isometry3<f64> {
+        isometry_of(self.bodies[self.chassis].position())
+    }
+
+    /// The wheel centre (ankle) of a leg in the world (truth).
+    pub fn wheel_centre(&self, leg: LegId) -> Point3<f64> {
+        Point3::from(v64(
+            self.bodies[self.legs[leg.index()].bodies[5]].translation()
+        ))
+    }
+
+    /// The chassis collider (for tests that look at contacts).
+    pub fn chassis_collider(&self) -> ColliderHandle {
+        self.chassis_collider
+    }
+}
