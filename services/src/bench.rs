@@ -20,6 +20,17 @@ use crate::planner::{max_push, optimise, plan_support, RedistributionProblem};
 
 #[derive(Debug, Args)]
 pub struct BenchArgs {
+    /// The MuJoCo anchor script to run beside the plant (skipped with a note if it or the
+    /// `mujoco` Python package is missing).
+    #[arg(
+        long,
+        value_name = "FILE",
+        default_value = "../shared/anchors/mujoco/bench.py"
+    )]
+    pub mujoco: std::path::PathBuf,
+    /// Only the plant cases (and the MuJoCo anchor).
+    #[arg(long)]
+    pub plant_only: bool,
     /// Timed samples per case.
     #[arg(long, default_value_t = 2000)]
     pub samples: usize,
@@ -39,6 +50,8 @@ pub struct CaseResult {
     pub mean_us: f64,
     /// The target the project holds this case to, if any.
     pub target_us: Option<f64>,
+    /// Simulated time over wall time at the median, for plant cases.
+    pub real_time_factor: Option<f64>,
 }
 
 impl CaseResult {
@@ -58,6 +71,7 @@ impl CaseResult {
             max_us: us.last().copied().unwrap_or(f64::NAN),
             mean_us: us.iter().sum::<f64>() / n as f64,
             target_us,
+            real_time_factor: None,
         }
     }
 
@@ -92,6 +106,69 @@ fn time_batched(samples: usize, batch: usize, mut f: impl FnMut()) -> Vec<f64> {
     .into_iter()
     .map(|us| us / batch as f64)
     .collect()
+}
+
+/// The plant's step, standing braked and pressing a 0.16 m step face with the wheels at
+/// 2 rad/s: the two scenes of the MuJoCo anchor (`../shared/anchors/mujoco/bench.py`).
+pub fn plant_cases(config: &Config, steps: usize) -> Result<Vec<CaseResult>, CliError> {
+    use hwlv_sim::{Plant, Terrain};
+    let mut out = Vec::new();
+    let dt_us = config.sim.time_step_s * 1e6;
+    for (name, step_face) in [("standing", None), ("pressing a 0.16 m step", Some(0.5))] {
+        let terrain = match step_face {
+            Some(x) => Terrain::with_step(config.terrain.ground_size_m, x, 0.16, 1.0),
+            None => Terrain::flat(config.terrain.ground_size_m),
+        };
+        let mut plant = Plant::new(config, &terrain)?;
+        let q = plant.model().nominal_angles();
+        let wheel = match step_face {
+            Some(_) => proto::WheelCommand::Velocity { rad_s: 2.0 },
+            None => proto::WheelCommand::Brake,
+        };
+        let targets: [proto::LegJointTarget; 4] = std::array::from_fn(|i| proto::LegJointTarget {
+            position_rad: [q[i][0], q[i][1], q[i][2]],
+            velocity_rad_s: [0.0; 3],
+            wheel: wheel.clone(),
+        });
+        // Settle (and reach the face) before timing, as the anchor does.
+        let warm = (5.0 / config.sim.time_step_s) as usize;
+        for _ in 0..warm {
+            plant.set_targets(&targets);
+            plant.step();
+        }
+        let us = time_each(steps, || {
+            plant.set_targets(&targets);
+            plant.step();
+        });
+        let mut r = CaseResult::from_samples(
+            &format!("plant step, {name} ({:.0} µs of sim time)", dt_us),
+            us,
+            None,
+        );
+        r.real_time_factor = Some(dt_us / r.p50_us);
+        out.push(r);
+    }
+    Ok(out)
+}
+
+/// Runs the MuJoCo anchor script; `Err` with the reason when it cannot run.
+pub fn mujoco_anchor(script: &std::path::Path) -> Result<serde_json::Value, String> {
+    if !script.exists() {
+        return Err(format!("{} not found", script.display()));
+    }
+    let out = std::process::Command::new("python3")
+        .arg(script)
+        .args(["--json", "--steps", "20000"])
+        .output()
+        .map_err(|e| format!("cannot run python3: {e}"))?;
+    if !out.status.success() {
+        let err = String::from_utf8_lossy(&out.stderr);
+        let last = err.lines().last().unwrap_or("").to_string();
+        return Err(format!(
+            "the anchor failed ({last}); `pip install mujoco` provides it"
+        ));
+    }
+    serde_json::from_slice(&out.stdout).map_err(|e| format!("unreadable anchor output: {e}"))
 }
 
 /// Runs every case.
@@ -231,9 +308,23 @@ pub fn example_sensor_readings(config: &Config) -> proto::Message {
 
 /// `hwlv bench`.
 pub fn run(config: &Config, args: &BenchArgs, out: &mut dyn Write) -> Result<(), CliError> {
-    let results = run_all(config, args.samples.max(10))?;
+    let mut results = if args.plant_only {
+        Vec::new()
+    } else {
+        run_all(config, args.samples.max(10))?
+    };
+    results.extend(plant_cases(config, args.samples.max(10) * 5)?);
+    let anchor = mujoco_anchor(&args.mujoco);
     if args.json {
-        writeln!(out, "{}", serde_json::json!({ "cases": results }))?;
+        let anchor = match &anchor {
+            Ok(v) => v.clone(),
+            Err(why) => serde_json::json!({ "skipped": why }),
+        };
+        writeln!(
+            out,
+            "{}",
+            serde_json::json!({ "cases": results, "mujoco": anchor })
+        )?;
     } else {
         writeln!(
             out,
@@ -253,6 +344,23 @@ pub fn run(config: &Config, args: &BenchArgs, out: &mut dyn Write) -> Result<(),
                     .unwrap_or_else(|| "-".into()),
                 if r.meets_target() { "yes" } else { "NO" }
             )?;
+            if let Some(rtf) = r.real_time_factor {
+                writeln!(out, "{:<58} {rtf:>9.1}× real time", "")?;
+            }
+        }
+        match anchor {
+            Ok(v) => {
+                for scene in ["standing", "pressing_step"] {
+                    writeln!(
+                        out,
+                        "mujoco {} {scene}: {} µs per 1 ms step, {}× real time",
+                        v["mujoco"].as_str().unwrap_or("?"),
+                        v[scene]["step_us"],
+                        v[scene]["real_time_factor"]
+                    )?;
+                }
+            }
+            Err(why) => writeln!(out, "mujoco anchor skipped: {why}")?,
         }
     }
     Ok(())

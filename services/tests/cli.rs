@@ -127,3 +127,35 @@ fn config_show_round_trips_through_check() {
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(String::from_utf8_lossy(&o.stdout).contains("valid"));
 }
+
+#[test]
+fn sim_reports_standing_and_rolling_figures() {
+    let o = hwlv(&["sim", "--seconds", "2", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    for key in [
+        "sim_time_s",
+        "wall_time_s",
+        "real_time_factor",
+        "ground_normal_sum_n",
+        "sensor_normal_n",
+        "chassis_speed_mps",
+        "step_us",
+    ] {
+        assert!(v.get(key).is_some(), "missing {key} in {v}");
+    }
+    let sum = v["ground_normal_sum_n"].as_f64().unwrap();
+    assert!((sum - 11.0 * 9.81).abs() < 0.01 * 11.0 * 9.81, "{v}");
+    for leg in ["leg1", "leg2", "leg3", "leg4"] {
+        let f = v["sensor_normal_n"][leg].as_f64().unwrap();
+        assert!((f - 17.15).abs() < 0.05 * 17.15, "{leg}: {f}");
+    }
+    let o = hwlv(&["sim", "--seconds", "3", "--wheel-speed", "5", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let speed = v["chassis_speed_mps"].as_f64().unwrap();
+    assert!((speed - 0.2).abs() < 0.03 * 0.2, "{v}");
+    let o = hwlv(&["sim", "--seconds", "0"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--seconds"), "{}", stderr(&o));
+}

@@ -328,6 +328,37 @@ impl LegGeometry {
         })
     }
 
+    /// Inverse kinematics for `target`, or, when it is out of reach, for the nearest point on
+    /// the line from the hip to the target that the leg reaches (bisection, continuous in the
+    /// target). `None` if even halfway to the hip is unreachable.
+    pub fn inverse_or_nearest(
+        &self,
+        target: &Point3<f64>,
+        knee_margin_rad: f64,
+    ) -> Option<IkSolution> {
+        if let Ok(s) = self.inverse(target, knee_margin_rad) {
+            return Some(s);
+        }
+        let hip = Point3::from(self.hip_in_platform_m);
+        let at = |f: f64| {
+            self.inverse(&(hip + (target - hip) * f), knee_margin_rad)
+                .ok()
+        };
+        let (mut lo, mut hi) = (0.5, 1.0);
+        let mut best = at(lo)?;
+        for _ in 0..50 {
+            let mid = 0.5 * (lo + hi);
+            match at(mid) {
+                Some(s) => {
+                    lo = mid;
+                    best = s;
+                }
+                None => hi = mid,
+            }
+        }
+        Some(best)
+    }
+
     /// The range of ankle x in {P} reachable at this ankle's current y and z, keeping
     /// `knee_margin_rad` from the knee singularity and inside the joint limits.
     ///

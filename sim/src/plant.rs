@@ -488,6 +488,11 @@ impl Plant {
         &self.model
     }
 
+    /// The integration step, s.
+    pub fn time_step_s(&self) -> f64 {
+        self.config.sim.time_step_s
+    }
+
     /// Plant ticks so far.
     pub fn tick(&self) -> u64 {
         self.tick

@@ -19,7 +19,7 @@ fn targets(angles: &[JointAngles; 4], wheel: proto::WheelCommand) -> [proto::Leg
 }
 
 fn run(p: &mut Plant, t: &[proto::LegJointTarget; 4], seconds: f64) {
-    let n = (seconds / 0.001).round() as usize;
+    let n = (seconds / p.time_step_s()).round() as usize;
     for _ in 0..n {
         p.set_targets(t);
         p.step();
@@ -119,10 +119,13 @@ fn v2_sensor_equals_true_contact_force_minus_wheel_weight_pushing_a_step_face() 
     push[1].wheel = proto::WheelCommand::Free;
     let wheel_weight = Vector3::new(0.0, 0.0, m.leg_masses.wheel_kg * G);
     let mut sums = [(Vector3::zeros(), Vector3::zeros()); 2];
-    for k in 0..2700 {
+    let mut n = 0.0;
+    let dt = p.time_step_s();
+    for k in 0..(2.7 / dt) as usize {
         p.set_targets(&push);
         p.step();
-        if k >= 1700 {
+        if k as f64 * dt >= 1.7 {
+            n += 1.0;
             let (r, t) = (p.sensors(), p.truth());
             for (i, leg) in [LegId::Leg1, LegId::Leg2].into_iter().enumerate() {
                 sums[i].0 += sensed(&m, &r, leg);
@@ -131,7 +134,7 @@ fn v2_sensor_equals_true_contact_force_minus_wheel_weight_pushing_a_step_face() 
         }
     }
     for (i, leg) in [LegId::Leg1, LegId::Leg2].into_iter().enumerate() {
-        let (s, e) = (sums[i].0 / 1000.0, sums[i].1 / 1000.0);
+        let (s, e) = (sums[i].0 / n, sums[i].1 / n);
         assert!(
             e.x < -5.0,
             "{leg}: the face pushes back: mean true F_x {} N",
@@ -218,7 +221,7 @@ fn v5_driving_into_a_step_gives_the_front_legs_a_horizontal_force() {
     let drive = targets(&q, proto::WheelCommand::Velocity { rad_s: 4.0 });
     // For each front leg: the wheel's height when the sensed F_x first passes −5 N.
     let mut detected: [Option<f64>; 2] = [None, None];
-    for _ in 0..3000 {
+    for _ in 0..(3.0 / p.time_step_s()) as usize {
         p.set_targets(&drive);
         p.step();
         let r = p.sensors();
@@ -285,7 +288,8 @@ fn v8_bad_targets_never_reach_the_physics() {
     bad[2].wheel = proto::WheelCommand::Velocity { rad_s: f64::NAN };
     bad[3].position_rad[0] = 3.0; // far beyond the abduction limit
     bad[3].position_rad[2] = 2.0; // a rear knee target that needs more than the torque limit
-    for _ in 0..500 {
+    let steps = (0.5 / p.time_step_s()) as u64;
+    for _ in 0..steps {
         p.set_targets(&bad);
         p.step();
         for torque in p.servo_torques().iter().flatten() {
@@ -307,8 +311,8 @@ fn v8_bad_targets_never_reach_the_physics() {
         }
     }
     let counts = p.target_counts();
-    assert!(counts.refused >= 3 * 500, "{counts:?}");
-    assert!(counts.clamped >= 500, "{counts:?}");
+    assert!(counts.refused >= 3 * steps, "{counts:?}");
+    assert!(counts.clamped >= steps, "{counts:?}");
     let truth = p.truth();
     let r = p.sensors();
     let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());

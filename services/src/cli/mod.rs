@@ -2,6 +2,7 @@
 
 mod config_cmd;
 mod plan;
+pub mod sim_cmd;
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -27,6 +28,8 @@ pub enum Command {
     /// Plan the load redistribution for lifting one leg (section V.A): optimised support
     /// contacts, CoP, D_pr, MoS, chassis shift and the free leg's push limit.
     Plan(plan::PlanArgs),
+    /// Run the plant alone (servos holding the nominal posture) and report its figures.
+    Sim(sim_cmd::SimArgs),
     /// Print or check configurations.
     #[command(subcommand)]
     Config(config_cmd::ConfigCommand),
@@ -68,6 +71,7 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
     match &cli.command {
         Command::Plan(args) => plan::run(cli, args, out),
         Command::Config(cmd) => config_cmd::run(cli, cmd, out),
+        Command::Sim(args) => sim_cmd::run(cli, args, out),
         Command::Bench(args) => crate::bench::run(&load_config(cli)?, args, out),
     }
 }

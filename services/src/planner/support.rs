@@ -81,8 +81,8 @@ pub fn mass_aware_shift(
                 Err(e) => {
                     // For the CoG, the leg stretched as far towards the contact as it goes
                     // (keeps the iteration continuous); the plan is refused by the caller.
-                    if let Some(sol) = nearest_reachable(model, leg, &a, knee_margin_rad) {
-                        q[leg.index()] = sol;
+                    if let Some(sol) = model.leg(leg).inverse_or_nearest(&a, knee_margin_rad) {
+                        q[leg.index()] = sol.angles;
                     }
                     unreachable.push((leg, e));
                 }
@@ -314,31 +314,4 @@ fn shift_aware_bounds(
         }
     }
     Ok(out)
-}
-
-/// Joint angles of `leg` reaching as close to `target` as it can, by pulling the target towards
-/// the hip until inverse kinematics succeeds.
-fn nearest_reachable(
-    model: &RobotModel,
-    leg: LegId,
-    target: &Point3<f64>,
-    knee_margin_rad: f64,
-) -> Option<JointAngles> {
-    let g = model.leg(leg);
-    let hip = Point3::from(g.hip_in_platform_m);
-    let at = |f: f64| g.inverse(&(hip + (target - hip) * f), knee_margin_rad).ok();
-    // Bisect the largest reachable fraction of the way from the hip (continuous in `target`).
-    let (mut lo, mut hi) = (0.5, 1.0);
-    let mut best = at(lo)?;
-    for _ in 0..50 {
-        let mid = 0.5 * (lo + hi);
-        match at(mid) {
-            Some(s) => {
-                lo = mid;
-                best = s;
-            }
-            None => hi = mid,
-        }
-    }
-    Some(best.angles)
 }
