@@ -595,6 +595,18 @@ impl Validator<'_> {
             self.finite(&format!("terrain.steps[{i}].start_x_m"), st.start_x_m)?;
             self.positive(&format!("terrain.steps[{i}].height_m"), st.height_m)?;
             self.positive(&format!("terrain.steps[{i}].length_m"), st.length_m)?;
+            // Two boxes of one height that touch would make a seam in a tread, where contacts
+            // catch (rapier issue 669): such a tread must be one box.
+            for (j, other) in t.steps.iter().enumerate().take(i) {
+                let touch = st.start_x_m <= other.start_x_m + other.length_m + 1e-9
+                    && other.start_x_m <= st.start_x_m + st.length_m + 1e-9;
+                if touch && (st.height_m - other.height_m).abs() < 1e-9 {
+                    return Err(self.err(
+                        &format!("terrain.steps[{i}]"),
+                        format!("touches terrain.steps[{j}] at the same height: make them one box (a seam in a tread catches wheels)"),
+                    ));
+                }
+            }
         }
 
         let p = &c.planner;
@@ -755,6 +767,17 @@ mod tests {
     fn robot_id_must_be_one_key_chunk() {
         let e = with("id = \"hwlv1\"", "id = \"a/b\"").unwrap_err();
         assert_eq!(e.key(), Some("robot.id"), "{e}");
+    }
+
+    #[test]
+    fn seamed_treads_are_refused() {
+        let e = with(
+            "[[terrain.steps]]\nstart_x_m = 0.5",
+            "[[terrain.steps]]\nstart_x_m = 2.5\nheight_m = 0.12\nlength_m = 1.0\n[[terrain.steps]]\nstart_x_m = 0.5",
+        )
+        .unwrap_err();
+        assert_eq!(e.key(), Some("terrain.steps[1]"), "{e}");
+        assert!(e.to_string().contains("one box"), "{e}");
     }
 
     #[test]

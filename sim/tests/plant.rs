@@ -347,3 +347,44 @@ fn wheel_centre_starts_where_the_model_puts_the_ankle() {
         assert!((expect - got).norm() < 1e-5, "{leg}: {expect} vs {got}");
     }
 }
+
+#[test]
+fn starts_on_a_plateau_and_stands_on_stairs() {
+    let c = Config::default();
+    // A plateau under the start (the robot can drive off it: a step down), then two stairs.
+    let terrain = Terrain {
+        ground_size_m: [8.0, 3.0],
+        steps: vec![
+            hwlv_sim::terrain::StepBox {
+                start_x_m: -1.0,
+                length_m: 1.4,
+                height_m: 0.1,
+            },
+            hwlv_sim::terrain::StepBox {
+                start_x_m: 1.0,
+                length_m: 2.0,
+                height_m: 0.05,
+            },
+            hwlv_sim::terrain::StepBox {
+                start_x_m: 1.3,
+                length_m: 1.7,
+                height_m: 0.1,
+            },
+        ],
+    };
+    let mut p = Plant::new(&c, &terrain).unwrap();
+    let q = p.model().nominal_angles();
+    run(&mut p, &targets(&q, proto::WheelCommand::Free), 0.4);
+    run(&mut p, &targets(&q, proto::WheelCommand::Brake), 0.6);
+    let t = p.truth();
+    for leg in LegId::ALL {
+        let c = t.legs[leg.index()].contact.as_ref().unwrap();
+        assert!(
+            (c.point_m[2] - 0.1).abs() < 2e-3,
+            "{leg}: contact at z = {}",
+            c.point_m[2]
+        );
+    }
+    let sum: f64 = LegId::ALL.iter().map(|l| true_force(&t, *l).z).sum();
+    assert!((sum - p.model().total_weight_n()).abs() < 0.01 * p.model().total_weight_n());
+}
