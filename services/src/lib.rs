@@ -6,4 +6,6 @@
 pub mod bench;
 pub mod cli;
 pub mod conic;
+pub mod leg_control;
 pub mod planner;
+pub mod sensing;

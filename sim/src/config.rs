@@ -30,6 +30,7 @@ pub struct Config {
     pub terrain: TerrainConfig,
     pub planner: PlannerConfig,
     pub detection: DetectionConfig,
+    pub control: ControlConfig,
 }
 
 /// `[robot]`
@@ -221,6 +222,17 @@ pub struct PlannerConfig {
 pub struct DetectionConfig {
     pub force_x_threshold_n: f64,
     pub hold_s: f64,
+    pub contact_force_n: f64,
+}
+
+/// `[control]`: the leg tip controller (section IV).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControlConfig {
+    pub tip_gain_per_s: f64,
+    pub max_tip_speed_m_s: f64,
+    pub jacobian_damping_m: f64,
+    pub wheel_accel_rad_s2: f64,
 }
 
 /// What was wrong with a configuration, and where.
@@ -636,6 +648,11 @@ impl Validator<'_> {
             c.detection.force_x_threshold_n,
         )?;
         self.non_negative("detection.hold_s", c.detection.hold_s)?;
+        self.positive("detection.contact_force_n", c.detection.contact_force_n)?;
+        self.positive("control.tip_gain_per_s", c.control.tip_gain_per_s)?;
+        self.positive("control.max_tip_speed_m_s", c.control.max_tip_speed_m_s)?;
+        self.non_negative("control.jacobian_damping_m", c.control.jacobian_damping_m)?;
+        self.positive("control.wheel_accel_rad_s2", c.control.wheel_accel_rad_s2)?;
         Ok(())
     }
 }

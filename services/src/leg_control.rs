@@ -1,0 +1,468 @@
+//! The leg control core: tip-space commands from the planner → joint servo targets and wheel
+//! commands (section IV, the middle control level).
+//!
+//! Each leg keeps a *commanded* tip position in {P}. Commands move it: towards a target at a
+//! capped speed (tip position control by velocity from the position error), at a velocity in {W}
+//! (eq. 4-5, with the IMU's roll and pitch), by the hybrid force law of eq. (11) for climbing, or
+//! by −Δ for a chassis shift with the wheel locked. Joint targets follow by inverse kinematics of
+//! the commanded tip, with the joint-rate feed-forward `θ̇ = J⁺ v` from the damped pseudo-inverse
+//! of the Jacobian. A stance leg whose tip moves along the ground turns its wheel by eq. (7):
+//! `|ω| = |v| / r_w`, direction of `F × v`.
+//!
+//! A command repeated with the same parameters continues the motion it started (the planner
+//! sends its commands every tick); a changed command starts anew from where the tip is.
+
+use nalgebra::{Matrix3, Point3, Vector3};
+
+use hwlv_protocol as proto;
+use hwlv_sim::kinematics::{world_from_platform, JointAngles};
+use hwlv_sim::{Config, LegId, RobotModel};
+
+/// One leg's controller state.
+#[derive(Clone, Debug)]
+struct LegState {
+    /// Commanded tip in {P}.
+    tip_m: Point3<f64>,
+    /// The command being executed and, for a chassis shift, its goal in {P}.
+    command: proto::LegCommand,
+    goal_m: Option<Point3<f64>>,
+    /// Last joint targets (held when a target is unreachable).
+    angles: JointAngles,
+    /// The wheel rate last sent (slewed towards the command), rad/s.
+    wheel_rad_s: f64,
+}
+
+/// Why leg control could not follow a command.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct LegControlCounts {
+    /// Tip targets that inverse kinematics could not reach (the leg held or stretched).
+    pub unreachable: u64,
+    /// Commands with non-finite parameters, ignored.
+    pub refused: u64,
+}
+
+/// The leg control core.
+#[derive(Clone, Debug)]
+pub struct LegControl {
+    model: RobotModel,
+    gain_per_s: f64,
+    max_speed: f64,
+    damping_m: f64,
+    wheel_accel: f64,
+    legs: Option<[LegState; 4]>,
+    counts: LegControlCounts,
+    seq: u64,
+}
+
+fn finite(v: &[f64]) -> bool {
+    v.iter().all(|x| x.is_finite())
+}
+
+fn command_is_finite(c: &proto::LegCommand) -> bool {
+    use proto::LegCommand as C;
+    match c {
+        C::Hold | C::Brake => true,
+        C::TipPosition {
+            target_platform_m,
+            max_speed_m_s,
+        } => finite(target_platform_m) && max_speed_m_s.is_finite() && *max_speed_m_s >= 0.0,
+        C::TipVelocity { velocity_world_m_s } => finite(velocity_world_m_s),
+        C::HybridForce {
+            force_x_desired_n,
+            kp_m_s_per_n,
+            velocity_z_m_s,
+        } => finite(&[*force_x_desired_n, *kp_m_s_per_n, *velocity_z_m_s]),
+        C::ChassisShift {
+            delta_world_m,
+            max_speed_m_s,
+        } => finite(delta_world_m) && max_speed_m_s.is_finite() && *max_speed_m_s >= 0.0,
+        C::Drive { wheel_rad_s } => wheel_rad_s.is_finite(),
+    }
+}
+
+impl LegControl {
+    pub fn new(config: &Config) -> LegControl {
+        LegControl {
+            model: RobotModel::from_config(config),
+            gain_per_s: config.control.tip_gain_per_s,
+            max_speed: config.control.max_tip_speed_m_s,
+            damping_m: config.control.jacobian_damping_m,
+            wheel_accel: config.control.wheel_accel_rad_s2,
+            legs: None,
+            counts: LegControlCounts::default(),
+            seq: 0,
+        }
+    }
+
+    pub fn counts(&self) -> LegControlCounts {
+        self.counts
+    }
+
+    /// The commanded tip of each leg in {P} (after the first step).
+    pub fn commanded_tips(&self) -> Option<[Point3<f64>; 4]> {
+        self.legs.as_ref().map(|l| l.each_ref().map(|s| s.tip_m))
+    }
+
+    /// One control step: the latest sensing state and commands in, joint targets out. `dt` is the
+    /// sim time since the previous step.
+    pub fn step(
+        &mut self,
+        sensing: &proto::SensingState,
+        commands: &proto::LegCommands,
+        dt: f64,
+    ) -> proto::JointTargets {
+        let model = &self.model;
+        let legs = self.legs.get_or_insert_with(|| {
+            // Start from where the encoders say the tips are.
+            std::array::from_fn(|i| {
+                let tip = Point3::from(sensing.legs[i].ankle_platform_m);
+                LegState {
+                    tip_m: tip,
+                    command: proto::LegCommand::Hold,
+                    goal_m: None,
+                    angles: model.legs[i]
+                        .inverse_or_nearest(&tip, 0.0)
+                        .map(|s| s.angles)
+                        .unwrap_or(model.legs[i].nominal),
+                    wheel_rad_s: 0.0,
+                }
+            })
+        });
+        let w_from_p = world_from_platform(sensing.roll_rad, sensing.pitch_rad);
+        let p_from_w = w_from_p.inverse();
+        let mut out: [proto::LegJointTarget; 4] = Default::default();
+        for leg in LegId::ALL {
+            let i = leg.index();
+            let st = &mut legs[i];
+            let mut cmd = commands.legs[i].clone();
+            if !command_is_finite(&cmd) {
+                self.counts.refused += 1;
+                cmd = st.command.clone();
+            }
+            let fresh = cmd != st.command;
+            if fresh {
+                st.goal_m = match &cmd {
+                    proto::LegCommand::ChassisShift { delta_world_m, .. } => {
+                        Some(st.tip_m - p_from_w * Vector3::from(*delta_world_m))
+                    }
+                    proto::LegCommand::TipPosition {
+                        target_platform_m, ..
+                    } => Some(Point3::from(*target_platform_m)),
+                    _ => None,
+                };
+                st.command = cmd.clone();
+            }
+            let force_w = Vector3::from(sensing.legs[i].force_world_n);
+            // Tip velocity in {P} for this step, and the wheel command.
+            let (v_p, wheel) = match &cmd {
+                proto::LegCommand::Hold | proto::LegCommand::Brake => {
+                    (Vector3::zeros(), proto::WheelCommand::Brake)
+                }
+                proto::LegCommand::Drive { wheel_rad_s } => (
+                    Vector3::zeros(),
+                    proto::WheelCommand::Velocity {
+                        rad_s: *wheel_rad_s,
+                    },
+                ),
+                proto::LegCommand::TipPosition { max_speed_m_s, .. }
+                | proto::LegCommand::ChassisShift { max_speed_m_s, .. } => {
+                    let goal = st.goal_m.unwrap_or(st.tip_m);
+                    let v = approach(
+                        &st.tip_m,
+                        &goal,
+                        self.gain_per_s,
+                        max_speed_m_s.min(self.max_speed),
+                        dt,
+                    );
+                    let wheel = if matches!(cmd, proto::LegCommand::ChassisShift { .. }) {
+                        proto::WheelCommand::Brake
+                    } else {
+                        rolling_wheel(
+                            model,
+                            leg,
+                            &st.angles,
+                            &(w_from_p * v),
+                            &force_w,
+                            sensing.legs[i].contact,
+                            sensing.roll_rad,
+                            sensing.pitch_rad,
+                        )
+                    };
+                    (v, wheel)
+                }
+                proto::LegCommand::TipVelocity { velocity_world_m_s } => {
+                    let v_w = cap(Vector3::from(*velocity_world_m_s), self.max_speed);
+                    let wheel = rolling_wheel(
+                        model,
+                        leg,
+                        &st.angles,
+                        &v_w,
+                        &force_w,
+                        sensing.legs[i].contact,
+                        sensing.roll_rad,
+                        sensing.pitch_rad,
+                    );
+                    (p_from_w * v_w, wheel)
+                }
+                proto::LegCommand::HybridForce {
+                    force_x_desired_n,
+                    kp_m_s_per_n,
+                    velocity_z_m_s,
+                } => {
+                    // Eq. (11): v_x = kp (f_x,desired − f_x), v_y = 0, v_z = v_z,desired, in {W}.
+                    let v_w = cap(
+                        Vector3::new(
+                            kp_m_s_per_n * (force_x_desired_n - force_w.x),
+                            0.0,
+                            *velocity_z_m_s,
+                        ),
+                        self.max_speed,
+                    );
+                    (p_from_w * v_w, proto::WheelCommand::Brake)
+                }
+            };
+            let next = st.tip_m + v_p * dt;
+            match model.leg(leg).inverse(&next, 0.0) {
+                Ok(sol) => {
+                    st.tip_m = next;
+                    st.angles = sol.angles;
+                }
+                Err(_) => {
+                    self.counts.unreachable += 1;
+                    if let Some(sol) = model.leg(leg).inverse_or_nearest(&next, 0.0) {
+                        st.tip_m = model.leg(leg).ankle_in_platform(&sol.angles);
+                        st.angles = sol.angles;
+                    }
+                }
+            }
+            // Slew the wheel rate; a brake acts at once.
+            let wheel = match wheel {
+                proto::WheelCommand::Velocity { rad_s } => {
+                    let step = self.wheel_accel * dt;
+                    st.wheel_rad_s += (rad_s - st.wheel_rad_s).clamp(-step, step);
+                    proto::WheelCommand::Velocity {
+                        rad_s: st.wheel_rad_s,
+                    }
+                }
+                other => {
+                    st.wheel_rad_s = 0.0;
+                    other
+                }
+            };
+            let qdot = damped_inverse(
+                &model.leg(leg).jacobian_platform(&st.angles),
+                self.damping_m,
+            ) * v_p;
+            out[i] = proto::LegJointTarget {
+                position_rad: st.angles.into(),
+                velocity_rad_s: qdot.into(),
+                wheel,
+            };
+        }
+        self.seq += 1;
+        proto::JointTargets {
+            header: proto::Header::new(
+                commands.header.robot.clone(),
+                self.seq,
+                sensing.header.sim_time_ns,
+            ),
+            legs: out,
+        }
+    }
+}
+
+/// Velocity towards `goal`: gain × error, capped at `max_speed`, never overshooting in one step.
+fn approach(
+    tip: &Point3<f64>,
+    goal: &Point3<f64>,
+    gain: f64,
+    max_speed: f64,
+    dt: f64,
+) -> Vector3<f64> {
+    let err = goal - tip;
+    let mut v = cap(err * gain, max_speed);
+    if dt > 0.0 && v.norm() * dt > err.norm() {
+        v = err / dt;
+    }
+    v
+}
+
+fn cap(v: Vector3<f64>, max: f64) -> Vector3<f64> {
+    let n = v.norm();
+    if n > max && n > 0.0 {
+        v * (max / n)
+    } else {
+        v
+    }
+}
+
+/// `(JᵀJ + λ²I)⁻¹ Jᵀ`: the damped least-squares inverse, well-behaved near the knee singularity.
+fn damped_inverse(j: &Matrix3<f64>, lambda: f64) -> Matrix3<f64> {
+    let jt = j.transpose();
+    (jt * j + Matrix3::identity() * (lambda * lambda))
+        .try_inverse()
+        .map(|m| m * jt)
+        .unwrap_or_else(Matrix3::zeros)
+}
+
+/// Eq. (7): a loaded wheel whose tip moves at `v_w` rolls at `|v| / r_w` in the direction of
+/// `F × v` (about the axle); an unloaded wheel is braked.
+#[allow(clippy::too_many_arguments)]
+fn rolling_wheel(
+    model: &RobotModel,
+    leg: LegId,
+    q: &JointAngles,
+    v_w: &Vector3<f64>,
+    force_w: &Vector3<f64>,
+    contact: bool,
+    roll: f64,
+    pitch: f64,
+) -> proto::WheelCommand {
+    if !contact || v_w.norm() < 1e-9 || force_w.norm() < 1e-9 {
+        return proto::WheelCommand::Brake;
+    }
+    // The wheel's forward-rolling axis is −z4 (the encoder's positive sense).
+    let axle =
+        -(hwlv_sim::sensor::world_from_sensor(model.leg(leg), q, roll, pitch) * Vector3::z());
+    let direction = force_w.normalize().cross(v_w).dot(&axle).signum();
+    proto::WheelCommand::Velocity {
+        rad_s: direction * v_w.norm() / model.wheel_radius_m,
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn sensing(config: &Config) -> proto::SensingState {
+        let m = RobotModel::from_config(config);
+        let legs = std::array::from_fn(|i| proto::LegSensing {
+            force_world_n: [0.0, 0.0, 17.0],
+            ankle_platform_m: m.nominal_ankles()[i].coords.into(),
+            ankle_world_m: m.nominal_ankles()[i].coords.into(),
+            contact: true,
+            ..Default::default()
+        });
+        proto::SensingState {
+            header: proto::Header::new(proto::RobotId::new("t").unwrap(), 1, 0),
+            legs,
+            cop_m: None,
+            roll_rad: 0.0,
+            pitch_rad: 0.0,
+            source_seq: 1,
+        }
+    }
+
+    fn commands(c: [proto::LegCommand; 4]) -> proto::LegCommands {
+        proto::LegCommands {
+            header: proto::Header::new(proto::RobotId::new("t").unwrap(), 1, 0),
+            legs: c,
+            source_seq: 1,
+        }
+    }
+
+    #[test]
+    fn hold_keeps_the_nominal_posture() {
+        let c = Config::default();
+        let mut lc = LegControl::new(&c);
+        let t = lc.step(&sensing(&c), &commands(Default::default()), 0.001);
+        let m = RobotModel::from_config(&c);
+        for i in 0..4 {
+            let q = JointAngles::from(t.legs[i].position_rad);
+            assert!((q - m.legs[i].nominal).norm() < 1e-9);
+            assert_eq!(t.legs[i].wheel, proto::WheelCommand::Brake);
+        }
+    }
+
+    #[test]
+    fn chassis_shift_moves_tips_by_minus_delta_once() {
+        let c = Config::default();
+        let mut lc = LegControl::new(&c);
+        let s = sensing(&c);
+        let shift = proto::LegCommand::ChassisShift {
+            delta_world_m: [0.0, 0.05, 0.0],
+            max_speed_m_s: 0.05,
+        };
+        let cmd = commands(std::array::from_fn(|_| shift.clone()));
+        for _ in 0..3000 {
+            lc.step(&s, &cmd, 0.001);
+        }
+        let m = RobotModel::from_config(&c);
+        let tips = lc.commanded_tips().unwrap();
+        for (tip, nominal) in tips.iter().zip(m.nominal_ankles()) {
+            let moved = tip - nominal;
+            assert!(
+                (moved - Vector3::new(0.0, -0.05, 0.0)).norm() < 1e-6,
+                "{moved}"
+            );
+        }
+    }
+
+    #[test]
+    fn relocating_a_stance_leg_rolls_its_wheel_by_eq_7() {
+        let c = Config::default();
+        let mut lc = LegControl::new(&c);
+        let s = sensing(&c);
+        let m = RobotModel::from_config(&c);
+        let mut target = m.nominal_ankles()[2];
+        target.x += 0.1;
+        let mut cmds: [proto::LegCommand; 4] = Default::default();
+        cmds[2] = proto::LegCommand::TipPosition {
+            target_platform_m: target.coords.into(),
+            max_speed_m_s: 0.05,
+        };
+        let mut t = lc.step(&s, &commands(cmds.clone()), 0.001);
+        for _ in 0..400 {
+            t = lc.step(&s, &commands(cmds.clone()), 0.001);
+        }
+        // Moving forward at 0.05 m/s on the ground: forward rolling at v / r_w (after the slew).
+        match t.legs[2].wheel {
+            proto::WheelCommand::Velocity { rad_s } => {
+                assert!((rad_s - 0.05 / c.wheel.radius_m).abs() < 1e-9, "{rad_s}")
+            }
+            ref w => panic!("{w:?}"),
+        }
+    }
+
+    #[test]
+    fn hybrid_force_law_is_eq_11() {
+        let c = Config::default();
+        let mut lc = LegControl::new(&c);
+        let mut s = sensing(&c);
+        s.legs[0].force_world_n = [-1.0, 0.0, 5.0];
+        let mut cmds: [proto::LegCommand; 4] = Default::default();
+        cmds[0] = proto::LegCommand::HybridForce {
+            force_x_desired_n: -3.0,
+            kp_m_s_per_n: 0.01,
+            velocity_z_m_s: 0.02,
+        };
+        let before = lc.step(&s, &commands(Default::default()), 0.001);
+        let _ = before;
+        let tip0 = lc.commanded_tips().unwrap()[0];
+        lc.step(&s, &commands(cmds), 0.001);
+        let tip1 = lc.commanded_tips().unwrap()[0];
+        let v = (tip1 - tip0) / 0.001;
+        // v_x = 0.01 (−3 − (−1)) = −0.02 m/s (back, less push), v_z = +0.02 m/s.
+        assert!(
+            (v.x + 0.02).abs() < 1e-9 && (v.z - 0.02).abs() < 1e-9 && v.y.abs() < 1e-12,
+            "{v}"
+        );
+    }
+
+    #[test]
+    fn non_finite_commands_are_refused() {
+        let c = Config::default();
+        let mut lc = LegControl::new(&c);
+        let mut cmds: [proto::LegCommand; 4] = Default::default();
+        cmds[1] = proto::LegCommand::TipVelocity {
+            velocity_world_m_s: [f64::NAN, 0.0, 0.0],
+        };
+        let t = lc.step(&sensing(&c), &commands(cmds), 0.001);
+        assert_eq!(lc.counts().refused, 1);
+        assert!(t
+            .legs
+            .iter()
+            .all(|l| l.position_rad.iter().all(|q| q.is_finite())));
+    }
+}
