@@ -30,6 +30,8 @@ struct LegState {
     angles: JointAngles,
     /// The wheel rate last sent (slewed towards the command), rad/s.
     wheel_rad_s: f64,
+    /// The commanded tip velocity of the last step, in {P}.
+    velocity_p: Vector3<f64>,
 }
 
 /// Why leg control could not follow a command.
@@ -49,6 +51,8 @@ pub struct LegControl {
     max_speed: f64,
     damping_m: f64,
     wheel_accel: f64,
+    /// Weight hanging below a linear spring (wheel and slider), N.
+    hanging_n: f64,
     legs: Option<[LegState; 4]>,
     counts: LegControlCounts,
     seq: u64,
@@ -82,8 +86,12 @@ fn command_is_finite(c: &proto::LegCommand) -> bool {
 
 impl LegControl {
     pub fn new(config: &Config) -> LegControl {
+        let model = RobotModel::from_config(config);
+        let hanging_n =
+            (model.leg_masses.wheel_kg + model.leg_masses.sensor_kg / 2.0) * model.gravity_m_s2;
         LegControl {
-            model: RobotModel::from_config(config),
+            hanging_n,
+            model,
             gain_per_s: config.control.tip_gain_per_s,
             max_speed: config.control.max_tip_speed_m_s,
             damping_m: config.control.jacobian_damping_m,
@@ -125,6 +133,7 @@ impl LegControl {
                         .map(|s| s.angles)
                         .unwrap_or(model.legs[i].nominal),
                     wheel_rad_s: 0.0,
+                    velocity_p: Vector3::zeros(),
                 }
             })
         });
@@ -170,8 +179,10 @@ impl LegControl {
                     let v = approach(
                         &st.tip_m,
                         &goal,
+                        &st.velocity_p,
                         self.gain_per_s,
                         max_speed_m_s.min(self.max_speed),
+                        self.wheel_accel * model.wheel_radius_m,
                         dt,
                     );
                     let wheel = if matches!(cmd, proto::LegCommand::ChassisShift { .. }) {
@@ -218,9 +229,23 @@ impl LegControl {
                         ),
                         self.max_speed,
                     );
-                    (p_from_w * v_w, proto::WheelCommand::Brake)
+                    // The wheel rolls up the face by eq. (7), with the face's reaction (the
+                    // sensed force less the weight hanging below the spring) as F.
+                    let face = force_w + Vector3::new(0.0, 0.0, self.hanging_n);
+                    let wheel = rolling_wheel(
+                        model,
+                        leg,
+                        &st.angles,
+                        &v_w,
+                        &face,
+                        face.norm() > 1.0,
+                        sensing.roll_rad,
+                        sensing.pitch_rad,
+                    );
+                    (p_from_w * v_w, wheel)
                 }
             };
+            st.velocity_p = v_p;
             let next = st.tip_m + v_p * dt;
             match model.leg(leg).inverse(&next, 0.0) {
                 Ok(sol) => {
@@ -271,18 +296,28 @@ impl LegControl {
     }
 }
 
-/// Velocity towards `goal`: gain × error, capped at `max_speed`, never overshooting in one step.
+/// Velocity towards `goal`: gain × error, capped at `max_speed` and at the speed from which
+/// `accel` still stops at the goal, changed from `v_now` by at most `accel · dt` (a wheel that
+/// rolls with the tip can follow), never overshooting in one step.
 fn approach(
     tip: &Point3<f64>,
     goal: &Point3<f64>,
+    v_now: &Vector3<f64>,
     gain: f64,
     max_speed: f64,
+    accel: f64,
     dt: f64,
 ) -> Vector3<f64> {
     let err = goal - tip;
-    let mut v = cap(err * gain, max_speed);
-    if dt > 0.0 && v.norm() * dt > err.norm() {
-        v = err / dt;
+    let dist = err.norm();
+    let stop_speed = (2.0 * accel * dist).sqrt();
+    let mut v = cap(err * gain, max_speed.min(stop_speed));
+    if dt > 0.0 {
+        let dv = cap(v - v_now, accel * dt);
+        v = v_now + dv;
+        if v.norm() * dt > dist {
+            v = err / dt;
+        }
     }
     v
 }

@@ -31,6 +31,7 @@ pub struct Config {
     pub planner: PlannerConfig,
     pub detection: DetectionConfig,
     pub control: ControlConfig,
+    pub gait: GaitConfig,
 }
 
 /// `[robot]`
@@ -223,6 +224,30 @@ pub struct DetectionConfig {
     pub force_x_threshold_n: f64,
     pub hold_s: f64,
     pub contact_force_n: f64,
+}
+
+/// `[gait]`: the gait sequence of section V.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GaitConfig {
+    pub drive_wheel_rad_s: f64,
+    pub stop_s: f64,
+    pub relocate_speed_m_s: f64,
+    pub shift_speed_m_s: f64,
+    pub free_leg_speed_m_s: f64,
+    pub settle_s: f64,
+    pub lift_clear_m: f64,
+    pub back_off_m: f64,
+    pub unloaded_tolerance_n: f64,
+    pub climb_kp_m_s_per_n: f64,
+    pub climb_velocity_z_m_s: f64,
+    pub approach_speed_m_s: f64,
+    pub force_filter_s: f64,
+    pub end_force_n: f64,
+    pub end_hold_s: f64,
+    pub over_rise_m: f64,
+    pub over_edge_m: f64,
+    pub touchdown_force_n: f64,
 }
 
 /// `[control]`: the leg tip controller (section IV).
@@ -653,6 +678,41 @@ impl Validator<'_> {
         self.positive("control.max_tip_speed_m_s", c.control.max_tip_speed_m_s)?;
         self.non_negative("control.jacobian_damping_m", c.control.jacobian_damping_m)?;
         self.positive("control.wheel_accel_rad_s2", c.control.wheel_accel_rad_s2)?;
+        let g = &c.gait;
+        self.finite("gait.drive_wheel_rad_s", g.drive_wheel_rad_s)?;
+        for (key, v) in [
+            ("gait.relocate_speed_m_s", g.relocate_speed_m_s),
+            ("gait.shift_speed_m_s", g.shift_speed_m_s),
+            ("gait.free_leg_speed_m_s", g.free_leg_speed_m_s),
+            ("gait.lift_clear_m", g.lift_clear_m),
+            ("gait.unloaded_tolerance_n", g.unloaded_tolerance_n),
+            ("gait.climb_velocity_z_m_s", g.climb_velocity_z_m_s),
+            ("gait.approach_speed_m_s", g.approach_speed_m_s),
+            ("gait.end_force_n", g.end_force_n),
+            ("gait.over_edge_m", g.over_edge_m),
+            ("gait.touchdown_force_n", g.touchdown_force_n),
+        ] {
+            self.positive(key, v)?;
+        }
+        for (key, v) in [
+            ("gait.force_filter_s", g.force_filter_s),
+            ("gait.back_off_m", g.back_off_m),
+            ("gait.stop_s", g.stop_s),
+            ("gait.settle_s", g.settle_s),
+            ("gait.end_hold_s", g.end_hold_s),
+            ("gait.over_rise_m", g.over_rise_m),
+        ] {
+            self.non_negative(key, v)?;
+        }
+        if !(g.climb_kp_m_s_per_n.is_finite() && g.climb_kp_m_s_per_n < 0.0) {
+            return Err(self.err(
+                "gait.climb_kp_m_s_per_n",
+                format!(
+                    "must be negative (a wheel pressed harder than desired backs off), got {}",
+                    g.climb_kp_m_s_per_n
+                ),
+            ));
+        }
         Ok(())
     }
 }

@@ -3,10 +3,12 @@
 //! Pure functions of the robot model and the measured posture; no I/O, no clock.
 
 pub mod friction;
+pub mod gait;
 pub mod redistribution;
 pub mod support;
 
 pub use friction::{max_push, PushError, PushLimit, PushProblem};
+pub use gait::{GaitPlanner, PhaseEvent};
 pub use redistribution::{optimise, Redistribution, RedistributionError, RedistributionProblem};
 pub use support::{
     mass_aware_shift, plan_support, x_bounds, MassAwareShift, SupportError, SupportPlan,

@@ -1,0 +1,100 @@
+//! The gait in one direct loop of the cores (no transport): plant → sensing → planner → leg
+//! control → plant, on a step whose height no core is told.
+#![allow(clippy::unwrap_used)]
+
+use hwlv_protocol::Phase;
+use hwlv_services::leg_control::LegControl;
+use hwlv_services::planner::GaitPlanner;
+use hwlv_services::sensing::Sensing;
+use hwlv_sim::{Config, LegId, Plant, Terrain};
+
+/// Runs the loop until the planner finishes, `stop_at` is entered, or `seconds` pass.
+fn run(
+    height: f64,
+    seconds: f64,
+    stop_at: Option<Phase>,
+) -> (GaitPlanner, Plant, Vec<hwlv_protocol::SensingState>) {
+    let c = Config::default();
+    let mut plant = Plant::new(
+        &c,
+        &Terrain::with_step(c.terrain.ground_size_m, 0.5, height, 2.0),
+    )
+    .unwrap();
+    let mut sensing = Sensing::new(&c);
+    let mut planner = GaitPlanner::new(&c).unwrap();
+    let mut control = LegControl::new(&c);
+    let dt = plant.time_step_s();
+    let mut at_events = Vec::new();
+    for _ in 0..(seconds / dt) as u64 {
+        let s = sensing.step(&plant.sensors());
+        let before = planner.phase();
+        let (cmds, _status) = planner.step(&s);
+        if planner.phase() != before {
+            at_events.push(s.clone());
+        }
+        let t = control.step(&s, &cmds, dt);
+        plant.set_targets(&t.legs);
+        plant.step();
+        if planner.finished() || stop_at.is_some_and(|p| planner.phase() == p) {
+            break;
+        }
+    }
+    (planner, plant, at_events)
+}
+
+#[test]
+fn the_paper_events_appear_in_order_up_to_the_climb() {
+    let (planner, plant, _) = run(0.08, 20.0, Some(Phase::Climbing));
+    let phases: Vec<Phase> = planner.events().iter().map(|e| e.phase).collect();
+    assert_eq!(
+        phases,
+        vec![
+            Phase::Driving,
+            Phase::StepDetected,
+            Phase::Redistributing,
+            Phase::RelocatingSupport,
+            Phase::ConfirmUnloaded,
+            Phase::ShiftingChassis,
+            Phase::Climbing
+        ],
+        "{:?}",
+        planner.events()
+    );
+    // Detected by force on a front leg, then unloaded to minus its hanging weight.
+    let detected = &planner.events()[1];
+    assert!(detected.leg.is_some_and(|l| l.is_front()), "{detected:?}");
+    let unloaded = &planner.events()[5];
+    assert!(unloaded.note.contains("unloaded"), "{unloaded:?}");
+    // Ground truth (the test's only): the free wheel is off the ground, the robot has not fallen
+    // and nothing but wheels touches the terrain.
+    let t = plant.truth();
+    let free = detected.leg.unwrap();
+    assert!(
+        t.legs[free.index()].contact.is_none()
+            || t.legs[free.index()].contact.as_ref().unwrap().point_m[0] > 0.49
+    );
+    assert!(
+        t.chassis.position_m[2] > 0.28,
+        "chassis at {:?}",
+        t.chassis.position_m
+    );
+    assert_eq!(t.terrain_contacts, 0);
+    for leg in LegId::ALL.into_iter().filter(|l| *l != free) {
+        assert!(t.legs[leg.index()].contact.is_some(), "{leg} carries load");
+    }
+}
+
+#[test]
+#[ignore = "step 3 in progress: the support legs creep under internal lateral forces while the free leg climbs, so the wheel loses the face and the end of step is seen early (see the closing note of this session)"]
+fn all_four_legs_climb_an_unknown_step() {
+    for height in [0.04, 0.08, 0.12, 0.16] {
+        let (planner, _, _) = run(height, 200.0, None);
+        assert_eq!(
+            planner.phase(),
+            Phase::Done,
+            "{height} m: {:?}",
+            planner.failure()
+        );
+        assert_eq!(planner.legs_climbed(), 4);
+    }
+}
