@@ -342,3 +342,43 @@ fn mass_aware_shift_puts_the_whole_robot_cog_over_the_cop() {
         assert!(fz.iter().all(|f| *f > 0.0), "{fz:?}");
     }
 }
+
+#[test]
+fn a_support_leg_pressed_against_the_face_is_not_moved_into_it() {
+    let (c, m) = setup();
+    // Leg1 detected the step; leg2 (front left) presses the same face: it may only stay or back off.
+    let nominal = m.nominal_ankles();
+    let mut max_x = [f64::INFINITY; 4];
+    max_x[LegId::Leg2.index()] = nominal[LegId::Leg2.index()].x;
+    let free = hwlv_services::planner::plan_support(
+        &c,
+        &m,
+        LegId::Leg1,
+        BoundsMode::Kinematic,
+        &m.nominal_angles(),
+    )
+    .unwrap();
+    assert!(
+        free.optimised.dx_m[LegId::Leg2.index()] > 1e-3,
+        "unconstrained, leg2 would move forward"
+    );
+    let capped = hwlv_services::planner::plan_support_with(
+        &c,
+        &m,
+        LegId::Leg1,
+        BoundsMode::Kinematic,
+        &m.nominal_angles(),
+        &max_x,
+    )
+    .unwrap();
+    assert!(
+        capped.optimised.dx_m[LegId::Leg2.index()] <= 1e-9,
+        "{:?}",
+        capped.optimised.dx_m
+    );
+    assert!(
+        capped.optimised.mos_m >= 0.09278 - TOL,
+        "MoS {}",
+        capped.optimised.mos_m
+    );
+}

@@ -22,7 +22,7 @@ use hwlv_protocol::Phase;
 use hwlv_sim::kinematics::JointAngles;
 use hwlv_sim::{Config, LegId, RobotModel, SupportPolygon};
 
-use super::support::{plan_support, SupportPlan};
+use super::support::{plan_support_with, SupportPlan};
 
 /// One phase change, for the run's log.
 #[derive(Clone, Debug, PartialEq)]
@@ -267,12 +267,22 @@ impl GaitPlanner {
         };
         self.enter(Phase::Redistributing, format!("optimise support for {leg}"));
         let angles = self.angles(s);
-        let plan = match plan_support(
+        // A support wheel that also presses the face stays where it is, or moves back.
+        let threshold = self.config.detection.force_x_threshold_n;
+        let max_x: [f64; 4] = std::array::from_fn(|i| {
+            if s.legs[i].force_world_n[0] < -0.5 * threshold {
+                s.legs[i].ankle_platform_m[0]
+            } else {
+                f64::INFINITY
+            }
+        });
+        let plan = match plan_support_with(
             &self.config,
             &self.model,
             leg,
             self.config.planner.bounds,
             &angles,
+            &max_x,
         ) {
             Ok(p) => p,
             Err(e) => return self.fail(format!("support plan for {leg}: {e}")),
