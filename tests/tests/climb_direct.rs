@@ -85,7 +85,37 @@ fn the_paper_events_appear_in_order_up_to_the_climb() {
 }
 
 #[test]
-#[ignore = "step 3 in progress: the support legs creep under internal lateral forces while the free leg climbs, so the wheel loses the face and the end of step is seen early (see the closing note of this session)"]
+fn both_front_legs_climb_a_step_they_measure_themselves() {
+    let (planner, plant, _) = run(0.08, 54.0, None);
+    assert!(
+        planner.legs_climbed() >= 2,
+        "{:?}; events {:?}",
+        planner.failure(),
+        planner.events()
+    );
+    // The robot learned the height from its own legs (the terrain's 0.08 m is the test's only).
+    let heights = planner.measured_step_heights_m();
+    assert!(heights.len() >= 2, "{heights:?}");
+    for h in &heights[..2] {
+        assert!((h - 0.08).abs() < 0.015, "measured {h} m");
+    }
+    let t = plant.truth();
+    for leg in [LegId::Leg1, LegId::Leg2] {
+        let c = t.legs[leg.index()]
+            .contact
+            .as_ref()
+            .expect("front wheels stand on the step");
+        assert!(
+            (c.point_m[2] - 0.08).abs() < 0.005 && c.point_m[0] > 0.5,
+            "{leg}: {:?}",
+            c.point_m
+        );
+    }
+    assert_eq!(t.terrain_contacts, 0, "only wheels touch the terrain");
+}
+
+#[test]
+#[ignore = "step 3 in progress: braked wheels slip a little in every chassis shift, the chassis yaw (which no sensor sees) builds up to about 10° over the two front climbs, and the rear leg then meets the face at an angle, pressed too hard to unload (see the closing note of this session)"]
 fn all_four_legs_climb_an_unknown_step() {
     for height in [0.04, 0.08, 0.12, 0.16] {
         let (planner, _, _) = run(height, 200.0, None);

@@ -59,11 +59,17 @@ pub struct GaitPlanner {
     /// Low-pass filtered F_x of the free leg, N.
     fx_filtered: f64,
     climb_start_z: f64,
+    /// The free leg's ankle z in {P} while it still stood on the ground.
+    ground_z: f64,
     step_heights_m: Vec<f64>,
+    /// The step height each climbed leg measured at its touchdown.
+    heights: [f64; 4],
     events: Vec<PhaseEvent>,
     pending_event: Option<String>,
     failure: Option<String>,
     done_drive_until: Option<f64>,
+    /// How long each leg's step flag has been up while driving, s.
+    flagged_s: [f64; 4],
     seq: u64,
 }
 
@@ -91,11 +97,14 @@ impl GaitPlanner {
             released_s: 0.0,
             fx_filtered: 0.0,
             climb_start_z: 0.0,
+            ground_z: 0.0,
             step_heights_m: Vec::new(),
+            heights: [0.0; 4],
             events: Vec::new(),
             pending_event: None,
             failure: None,
             done_drive_until: None,
+            flagged_s: [0.0; 4],
             seq: 0,
         })
     }
@@ -129,6 +138,9 @@ impl GaitPlanner {
 
     fn enter(&mut self, phase: Phase, note: impl Into<String>) {
         let note = note.into();
+        if phase == Phase::Driving {
+            self.flagged_s = [0.0; 4];
+        }
         self.phase = phase;
         self.stage = 0;
         self.phase_t0 = self.now;
@@ -215,7 +227,15 @@ impl GaitPlanner {
             Phase::Touchdown => self.touchdown(s),
             Phase::Reloading => self.reloading(s),
             Phase::Done | Phase::Failed | Phase::SafeHold => self.hold_all(),
-            Phase::Redistributing | Phase::PostureAdjust => self.hold_all(),
+            Phase::PostureAdjust => {
+                if self.now >= self.until {
+                    self.drive_on();
+                    std::array::from_fn(|_| proto::LegCommand::Brake)
+                } else {
+                    self.hold_all()
+                }
+            }
+            Phase::Redistributing => self.hold_all(),
         };
         self.seq += 1;
         let header = proto::Header::new(self.robot.clone(), self.seq, s.header.sim_time_ns);
@@ -245,9 +265,26 @@ impl GaitPlanner {
             }
             return drive;
         }
-        let found = LegId::ALL
-            .into_iter()
-            .find(|l| !self.climbed[l.index()] && s.legs[l.index()].step_detected);
+        // The flag must stay up for the hold time while the planner drives: forces left over
+        // from the last manoeuvre, or the first spin-up, are not a step.
+        let dt = self.config.sim.time_step_s;
+        for l in LegId::ALL {
+            let i = l.index();
+            self.flagged_s[i] = if s.legs[i].step_detected {
+                self.flagged_s[i] + dt
+            } else {
+                0.0
+            };
+        }
+        let hold = self.config.detection.hold_s;
+        // Front legs first, then the rear legs (section V): a rear leg cannot meet the step
+        // before both front legs are on it, so its force then is not a step.
+        let fronts_up = self.climbed[LegId::Leg1.index()] && self.climbed[LegId::Leg2.index()];
+        let found = LegId::ALL.into_iter().find(|l| {
+            !self.climbed[l.index()]
+                && (l.is_front() || fronts_up)
+                && self.flagged_s[l.index()] >= hold
+        });
         if let Some(leg) = found {
             self.lifted = Some(leg);
             self.targets = [None; 4];
@@ -349,6 +386,7 @@ impl GaitPlanner {
         // Support legs hold where leg control has them (braked); only the free leg moves.
         self.targets = [None; 4];
         let g = &self.config.gait;
+        self.ground_z = Self::ankle(s, leg).z;
         let lifted = Self::ankle(s, leg) + Vector3::new(-g.back_off_m, 0.0, g.lift_clear_m);
         self.targets[leg.index()] = Some(lifted);
         self.until =
@@ -409,7 +447,9 @@ impl GaitPlanner {
     }
 
     fn shifting(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
-        let cmds = self.shift_commands(1.0, false);
+        // The free leg shifts with the others, in the air: it keeps its place over the ground,
+        // so that it lands where it would stand once the chassis is back.
+        let cmds = self.shift_commands(1.0, true);
         if self.now >= self.until {
             if let Some(leg) = self.lifted {
                 self.climb_start_z = Self::ankle(s, leg).z;
@@ -451,7 +491,7 @@ impl GaitPlanner {
             self.released_s = 0.0;
         }
         let a = Self::ankle(s, leg);
-        let risen = a.z - self.climb_start_z;
+        let risen = a.z - self.ground_z;
         if self.pressed && self.released_s >= g.end_hold_s {
             self.targets[leg.index()] = Some(a + Vector3::new(0.0, 0.0, g.over_rise_m));
             self.until = self.now + self.motion_time(g.over_rise_m, g.free_leg_speed_m_s);
@@ -543,12 +583,12 @@ impl GaitPlanner {
         let a = Self::ankle(s, leg);
         let fz = s.legs[leg.index()].force_world_n[2] + self.hanging_n;
         let mut cmds = self.hold_all();
-        let fx = s.legs[leg.index()].force_world_n[0];
         if self.stage == 0 {
-            // Landed on a tread: loaded from below, not pressed against a face.
-            if fz > g.touchdown_force_n && fx > -g.end_force_n * 2.0 {
-                let h = a.z - self.climb_start_z;
+            // Landed on the tread (the wheel has passed the face: it rose clear and moved over).
+            if fz > g.touchdown_force_n {
+                let h = a.z - self.ground_z;
                 self.step_heights_m.push(h);
+                self.heights[leg.index()] = h;
                 self.targets = [None; 4];
                 self.stage = 1;
                 self.until = self.now + g.settle_s;
@@ -561,7 +601,7 @@ impl GaitPlanner {
                 });
                 return self.hold_all();
             }
-            if a.z < self.climb_start_z - 0.02 {
+            if a.z < self.ground_z - 0.02 {
                 self.fail(format!("{leg}: no ground found below the edge"));
                 return self.hold_all();
             }
@@ -607,25 +647,53 @@ impl GaitPlanner {
                 if self.now >= self.until {
                     self.climbed[leg.index()] = true;
                     self.relocated_dx = [0.0; 4];
-                    self.targets = [None; 4];
                     self.plan = None;
-                    let n = self.legs_climbed();
-                    self.lifted = None;
-                    if n == 4 {
-                        let wr = g.drive_wheel_rad_s * self.model.wheel_radius_m;
-                        self.done_drive_until =
-                            Some(self.now + self.config.gait.over_edge_m.max(0.2) / wr.max(1e-6));
-                        self.enter(Phase::Driving, "all four legs on the step; drive on");
-                    } else {
-                        self.enter(
-                            Phase::Driving,
-                            format!("{leg} climbed ({n} of 4); drive on"),
-                        );
-                    }
-                    return std::array::from_fn(|_| proto::LegCommand::Brake);
+                    self.posture(s);
+                    return self.hold_all();
                 }
                 self.hold_all_rolling()
             }
+        }
+    }
+
+    /// Chassis posture after a leg has climbed: every leg back to its nominal depth below the
+    /// chassis, plus the step height it measured if it stands on the step, so that the chassis
+    /// is level at its nominal height over the ground (servo sag and the manoeuvres drift it).
+    fn posture(&mut self, s: &proto::SensingState) {
+        let g = self.config.gait.clone();
+        let nominal = self.model.nominal_ankles();
+        let mut longest: f64 = 0.0;
+        for l in LegId::ALL {
+            let i = l.index();
+            let a = Self::ankle(s, l);
+            let up = if self.climbed[i] {
+                self.heights[i]
+            } else {
+                0.0
+            };
+            let target = Point3::new(a.x, a.y, nominal[i].z + up);
+            longest = longest.max((target.z - a.z).abs());
+            self.targets[i] = Some(target);
+        }
+        self.until = self.now + self.motion_time(longest, g.free_leg_speed_m_s);
+        self.enter(Phase::PostureAdjust, "chassis level at nominal height");
+    }
+
+    fn drive_on(&mut self) {
+        let g = &self.config.gait;
+        self.targets = [None; 4];
+        let n = self.legs_climbed();
+        let leg = self.lifted.take();
+        if n == 4 {
+            let wr = g.drive_wheel_rad_s * self.model.wheel_radius_m;
+            self.done_drive_until = Some(self.now + 0.2 / wr.max(1e-6));
+            self.enter(Phase::Driving, "all four legs on the step; drive on");
+        } else {
+            let name = leg.map_or("a leg".to_string(), |l| l.to_string());
+            self.enter(
+                Phase::Driving,
+                format!("{name} climbed ({n} of 4); drive on"),
+            );
         }
     }
 
