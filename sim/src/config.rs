@@ -231,6 +231,7 @@ pub struct DetectionConfig {
 #[serde(deny_unknown_fields)]
 pub struct GaitConfig {
     pub drive_wheel_rad_s: f64,
+    pub max_drive_distance_m: f64,
     pub stop_s: f64,
     pub relocate_speed_m_s: f64,
     pub shift_speed_m_s: f64,
@@ -681,6 +682,7 @@ impl Validator<'_> {
         let g = &c.gait;
         self.finite("gait.drive_wheel_rad_s", g.drive_wheel_rad_s)?;
         for (key, v) in [
+            ("gait.max_drive_distance_m", g.max_drive_distance_m),
             ("gait.relocate_speed_m_s", g.relocate_speed_m_s),
             ("gait.shift_speed_m_s", g.shift_speed_m_s),
             ("gait.free_leg_speed_m_s", g.free_leg_speed_m_s),

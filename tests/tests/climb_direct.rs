@@ -25,6 +25,8 @@ fn run(
     let mut control = LegControl::new(&c);
     let dt = plant.time_step_s();
     let mut at_events = Vec::new();
+    // After the planner finishes, keep the loop running for a while: what it holds must hold.
+    let mut linger = (6.0 / dt) as u64;
     for _ in 0..(seconds / dt) as u64 {
         let s = sensing.step(&plant.sensors());
         let before = planner.phase();
@@ -35,8 +37,14 @@ fn run(
         let t = control.step(&s, &cmds, dt);
         plant.set_targets(&t.legs);
         plant.step();
-        if planner.finished() || stop_at.is_some_and(|p| planner.phase() == p) {
+        if stop_at.is_some_and(|p| planner.phase() == p) {
             break;
+        }
+        if planner.finished() {
+            linger -= 1;
+            if linger == 0 {
+                break;
+            }
         }
     }
     (planner, plant, at_events)
@@ -112,6 +120,50 @@ fn both_front_legs_climb_a_step_they_measure_themselves() {
         );
     }
     assert_eq!(t.terrain_contacts, 0, "only wheels touch the terrain");
+}
+
+#[test]
+fn flat_ground_drives_the_distance_and_reports_no_step() {
+    let c = Config::default();
+    let (planner, plant, _) = run(0.0, 40.0, None);
+    assert_eq!(planner.phase(), Phase::Done, "{:?}", planner.events());
+    assert_eq!(planner.legs_climbed(), 0);
+    assert!(planner
+        .events()
+        .last()
+        .unwrap()
+        .note
+        .contains("without finding a step"));
+    // It drove the configured distance (ground truth, for the test).
+    let x = plant.truth().chassis.position_m[0];
+    assert!(
+        (x - c.gait.max_drive_distance_m).abs() < 0.05,
+        "chassis at x = {x}"
+    );
+}
+
+#[test]
+fn a_step_too_high_is_refused_in_a_stable_stance() {
+    let (planner, plant, _) = run(0.30, 40.0, None);
+    assert_eq!(planner.phase(), Phase::Failed, "{:?}", planner.events());
+    let why = planner.failure().unwrap();
+    assert!(why.contains("higher than the leg can climb"), "{why}");
+    // Six seconds later: the free leg is back on the ground, the robot stands on four wheels.
+    let t = plant.truth();
+    assert!(
+        t.chassis.position_m[2] > 0.28,
+        "the chassis stands: {:?}",
+        t.chassis.position_m
+    );
+    assert_eq!(t.terrain_contacts, 0);
+    for leg in LegId::ALL {
+        assert!(
+            t.legs[leg.index()].contact.is_some(),
+            "{leg} on the ground; events {:?}; wheel {}",
+            planner.events(),
+            plant.wheel_centre(leg)
+        );
+    }
 }
 
 #[test]

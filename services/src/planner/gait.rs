@@ -68,6 +68,8 @@ pub struct GaitPlanner {
     pending_event: Option<String>,
     failure: Option<String>,
     done_drive_until: Option<f64>,
+    /// Distance driven since the last leg climbed (or the start), by dead reckoning, m.
+    driven_m: f64,
     /// How long each leg's step flag has been up while driving, s.
     flagged_s: [f64; 4],
     seq: u64,
@@ -105,6 +107,7 @@ impl GaitPlanner {
             failure: None,
             done_drive_until: None,
             flagged_s: [0.0; 4],
+            driven_m: 0.0,
             seq: 0,
         })
     }
@@ -226,7 +229,8 @@ impl GaitPlanner {
             Phase::EndOfStep => self.end_of_step(s),
             Phase::Touchdown => self.touchdown(s),
             Phase::Reloading => self.reloading(s),
-            Phase::Done | Phase::Failed | Phase::SafeHold => self.hold_all(),
+            Phase::Failed => self.failed_hold(s),
+            Phase::Done | Phase::SafeHold => self.hold_all(),
             Phase::PostureAdjust => {
                 if self.now >= self.until {
                     self.drive_on();
@@ -255,6 +259,22 @@ impl GaitPlanner {
         let drive: [proto::LegCommand; 4] = std::array::from_fn(|_| proto::LegCommand::Drive {
             wheel_rad_s: g.drive_wheel_rad_s,
         });
+        // Dead reckoning of the distance driven (no sensor knows the absolute position).
+        if self.phase == Phase::Driving {
+            self.driven_m += (g.drive_wheel_rad_s * self.model.wheel_radius_m).abs()
+                * self.config.sim.time_step_s;
+        }
+        if self.done_drive_until.is_none() && self.driven_m > g.max_drive_distance_m {
+            let n = self.legs_climbed();
+            self.enter(
+                Phase::Done,
+                format!(
+                    "drove {:.2} m without finding a step ({n} legs climbed)",
+                    self.driven_m
+                ),
+            );
+            return std::array::from_fn(|_| proto::LegCommand::Brake);
+        }
         if let Some(until) = self.done_drive_until {
             if self.now >= until {
                 self.enter(
@@ -504,7 +524,10 @@ impl GaitPlanner {
         // Too high: the leg would leave its reach before the edge.
         let reach_top = self.max_tip_z(leg, &a);
         if a.z > reach_top {
-            self.targets[leg.index()] = Some(a);
+            // Off the face, then down until the wheel stands again (see `failed_hold`).
+            let g = &self.config.gait;
+            self.targets[leg.index()] = Some(Point3::new(a.x - g.back_off_m, a.y, a.z));
+            self.until = self.now + self.motion_time(g.back_off_m, g.free_leg_speed_m_s);
             self.fail(format!(
                 "{leg}: step higher than the leg can climb ({risen:.3} m up, no edge)"
             ));
@@ -656,6 +679,30 @@ impl GaitPlanner {
         }
     }
 
+    /// After a failure: a free leg in the air goes back down until its wheel is loaded, so the
+    /// robot holds on four wheels; everything else holds where it is.
+    fn failed_hold(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
+        let mut cmds = self.hold_all();
+        let Some(leg) = self.lifted else { return cmds };
+        let g = &self.config.gait;
+        let fz = s.legs[leg.index()].force_world_n[2] + self.hanging_n;
+        match self.stage {
+            0 if self.now >= self.until => self.stage = 1,
+            1 if fz > g.touchdown_force_n => {
+                self.stage = 2;
+                self.targets[leg.index()] = None;
+                cmds[leg.index()] = proto::LegCommand::Brake;
+            }
+            1 => {
+                cmds[leg.index()] = proto::LegCommand::TipVelocity {
+                    velocity_world_m_s: [0.0, 0.0, -g.free_leg_speed_m_s],
+                };
+            }
+            _ => {}
+        }
+        cmds
+    }
+
     /// Chassis posture after a leg has climbed: every leg back to its nominal depth below the
     /// chassis, plus the step height it measured if it stands on the step, so that the chassis
     /// is level at its nominal height over the ground (servo sag and the manoeuvres drift it).
@@ -680,6 +727,7 @@ impl GaitPlanner {
     }
 
     fn drive_on(&mut self) {
+        self.driven_m = 0.0;
         let g = &self.config.gait;
         self.targets = [None; 4];
         let n = self.legs_climbed();
