@@ -87,8 +87,7 @@ fn command_is_finite(c: &proto::LegCommand) -> bool {
 impl LegControl {
     pub fn new(config: &Config) -> LegControl {
         let model = RobotModel::from_config(config);
-        let hanging_n =
-            (model.leg_masses.wheel_kg + model.leg_masses.sensor_kg / 2.0) * model.gravity_m_s2;
+        let hanging_n = model.hanging_weight_n();
         LegControl {
             hanging_n,
             model,

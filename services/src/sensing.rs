@@ -33,8 +33,7 @@ pub struct Sensing {
 impl Sensing {
     pub fn new(config: &Config) -> Sensing {
         let model = RobotModel::from_config(config);
-        let hanging_n =
-            (model.leg_masses.wheel_kg + model.leg_masses.sensor_kg / 2.0) * model.gravity_m_s2;
+        let hanging_n = model.hanging_weight_n();
         Sensing {
             model,
             threshold_n: config.detection.force_x_threshold_n,

@@ -150,6 +150,12 @@ impl RobotModel {
         self.total_mass_kg() * self.gravity_m_s2
     }
 
+    /// The weight hanging below one linear spring (the wheel and the sensor's slider): what an
+    /// unloaded leg's sensor reads, negated (the paper's "−9.8 N" counts the wheel only).
+    pub fn hanging_weight_n(&self) -> f64 {
+        (self.leg_masses.wheel_kg + self.leg_masses.sensor_kg / 2.0) * self.gravity_m_s2
+    }
+
     /// The distance from the sensor's torsion pivot to the ankle at rest, `r + L0`.
     pub fn sensor_arm_at_rest_m(&self) -> f64 {
         self.sensor.lever_m + self.sensor.rest_length_m

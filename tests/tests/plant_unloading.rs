@@ -124,7 +124,7 @@ fn v6_lifted_leg_reads_its_hanging_weight_and_three_legs_carry_the_rest() {
         "the lifted wheel is clear of the ground"
     );
     // Below the linear spring hang the wheel and the sensor's slider.
-    let hanging = (m.leg_masses.wheel_kg + m.leg_masses.sensor_kg / 2.0) * g;
+    let hanging = m.hanging_weight_n();
     let free_reading = sensed_z(&m, &r, lift);
     assert!(
         (free_reading + m.leg_masses.wheel_kg * g).abs() < 0.5,

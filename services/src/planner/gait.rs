@@ -78,8 +78,7 @@ pub struct GaitPlanner {
 impl GaitPlanner {
     pub fn new(config: &Config) -> Result<GaitPlanner, proto::RobotIdError> {
         let model = RobotModel::from_config(config);
-        let hanging_n =
-            (model.leg_masses.wheel_kg + model.leg_masses.sensor_kg / 2.0) * model.gravity_m_s2;
+        let hanging_n = model.hanging_weight_n();
         Ok(GaitPlanner {
             config: config.clone(),
             model,
