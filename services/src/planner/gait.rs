@@ -553,8 +553,8 @@ impl GaitPlanner {
         cmds
     }
 
-    /// The highest tip z the leg can hold at this x with the knee margin, less the rise over the
-    /// edge still to come.
+    /// The highest tip z the leg can hold at its current x with the knee margin, less the rise
+    /// over the edge still to come.
     fn max_tip_z(&self, leg: LegId, a: &Point3<f64>) -> f64 {
         let g = self.model.leg(leg);
         let margin = self.config.planner.knee_margin_deg.to_radians();
@@ -565,12 +565,7 @@ impl GaitPlanner {
         }
         for _ in 0..40 {
             let mid = 0.5 * (lo + hi);
-            if g.inverse(
-                &Point3::new(a.x + self.config.gait.over_edge_m, a.y, mid),
-                margin,
-            )
-            .is_ok()
-            {
+            if g.inverse(&Point3::new(a.x, a.y, mid), margin).is_ok() {
                 lo = mid;
             } else {
                 hi = mid;
