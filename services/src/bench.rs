@@ -256,7 +256,7 @@ pub fn run_all(config: &Config, samples: usize) -> Result<Vec<CaseResult>, CliEr
         None,
     ));
 
-    let reading = example_sensor_readings(config);
+    let reading = example_sensor_readings(config)?;
     let mut buf = Vec::with_capacity(512);
     let mut failure = None;
     let us = time_batched(samples, 100, || {
@@ -277,12 +277,9 @@ pub fn run_all(config: &Config, samples: usize) -> Result<Vec<CaseResult>, CliEr
 }
 
 /// A plant sensor message with realistic values (the nominal standing posture).
-pub fn example_sensor_readings(config: &Config) -> proto::Message {
+pub fn example_sensor_readings(config: &Config) -> Result<proto::Message, proto::RobotIdError> {
     let model = RobotModel::from_config(config);
-    let robot = proto::RobotId::new(config.robot.id.clone()).unwrap_or_else(|_| {
-        // The config validated the id; this branch cannot be taken with a validated config.
-        proto::RobotId::new("hwlv1").unwrap_or_else(|_| unreachable!())
-    });
+    let robot = proto::RobotId::new(config.robot.id.clone())?;
     let legs = std::array::from_fn(|i| {
         let q = model.legs[i].nominal;
         proto::LegReading {
@@ -294,7 +291,7 @@ pub fn example_sensor_readings(config: &Config) -> proto::Message {
             spring_torsion_rad: 0.0012,
         }
     });
-    proto::Message::SensorReadings(proto::SensorReadings {
+    Ok(proto::Message::SensorReadings(proto::SensorReadings {
         header: proto::Header::new(robot, 123_456, 123_456_000_000),
         legs,
         imu: proto::Imu {
@@ -303,7 +300,7 @@ pub fn example_sensor_readings(config: &Config) -> proto::Message {
             roll_rate_rad_s: 0.0,
             pitch_rate_rad_s: 0.0,
         },
-    })
+    }))
 }
 
 /// `hwlv bench`.
