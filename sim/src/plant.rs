@@ -33,6 +33,11 @@ use crate::LegId;
 /// posture; forward rolling is a negative turn about z4. Encoders and commands use forward = +.
 const WHEEL_SIGN: f64 = -1.0;
 
+/// The spatial index of a revolute joint's DoF (its angular x axis) and of a prismatic joint's
+/// (its linear x axis) in rapier's multibody coordinates.
+const AXIS_REVOLUTE: usize = 3;
+const AXIS_PRISMATIC: usize = 0;
+
 /// Collision group of the terrain.
 const TERRAIN_GROUP: Group = Group::GROUP_1;
 /// Collision group of every robot part: robot parts touch the terrain, never each other.
@@ -515,32 +520,25 @@ impl Plant {
 
     fn configure_springs(&mut self) {
         let s = self.config.sensor.clone();
-        for leg in &self.legs {
-            let [_, _, j_arm, j_slider, _] = leg.mb_joints;
-            if let Some((mb, link)) = self.multibody_joints.get_mut(j_arm) {
-                // Angular axis x of the joint frame (the revolute axis): spatial index 3.
-                let dof = mb.link(link).map(|l| l.assembly_id());
-                if let Some(l) = mb.link_mut(link) {
-                    l.joint.set_spring(
-                        3,
-                        s.torsional_stiffness_nm_per_rad as f32,
-                        -s.rest_angle_rad as f32,
-                    );
-                }
-                if let Some(d) = dof.and_then(|d| mb.damping_mut().get_mut(d)) {
-                    *d = s.torsional_damping_nm_s_per_rad as f32;
-                }
-            }
-            if let Some((mb, link)) = self.multibody_joints.get_mut(j_slider) {
-                let dof = mb.link(link).map(|l| l.assembly_id());
-                if let Some(l) = mb.link_mut(link) {
-                    l.joint
-                        .set_spring(0, s.linear_stiffness_n_per_m as f32, 0.0);
-                }
-                if let Some(d) = dof.and_then(|d| mb.damping_mut().get_mut(d)) {
-                    *d = s.linear_damping_n_s_per_m as f32;
-                }
-            }
+        let joints: Vec<[MultibodyJointHandle; 5]> =
+            self.legs.iter().map(|l| l.mb_joints).collect();
+        for [_, _, j_arm, j_slider, _] in joints {
+            // The torsion spring on the revolute's angular axis (spatial index 3), the linear
+            // spring on the prismatic's axis (index 0).
+            self.set_spring_damper(
+                j_arm,
+                AXIS_REVOLUTE,
+                s.torsional_stiffness_nm_per_rad,
+                s.torsional_damping_nm_s_per_rad,
+                -s.rest_angle_rad,
+            );
+            self.set_spring_damper(
+                j_slider,
+                AXIS_PRISMATIC,
+                s.linear_stiffness_n_per_m,
+                s.linear_damping_n_s_per_m,
+                0.0,
+            );
         }
     }
 
@@ -626,8 +624,8 @@ impl Plant {
     /// The true joint angles and rates of one leg (encoders before noise).
     fn joint_state(&self, leg: &LegParts) -> ([f64; 3], [f64; 3]) {
         let (q1, v1) = self.hip_angle(leg);
-        let (q2, v2) = self.mb_coord(leg.mb_joints[0], 3);
-        let (q3, v3) = self.mb_coord(leg.mb_joints[1], 3);
+        let (q2, v2) = self.mb_coord(leg.mb_joints[0], AXIS_REVOLUTE);
+        let (q3, v3) = self.mb_coord(leg.mb_joints[1], AXIS_REVOLUTE);
         ([q1, leg.q_build[1] + q2, leg.q_build[2] + q3], [v1, v2, v3])
     }
 
@@ -678,7 +676,7 @@ impl Plant {
                 self.torques[i][k] = tau;
                 // kp (rest − q) − kd v = tau  ⇒  rest = q + (tau + kd v) / kp, in joint coords.
                 let rest = q[k] + (tau + kd * v[k]) / kp - leg.q_build[k];
-                self.set_mb_servo(leg.mb_joints[k - 1], kp, kd, rest);
+                self.set_spring_damper(leg.mb_joints[k - 1], AXIS_REVOLUTE, kp, kd, rest);
             }
             // Wheel: angle target integrated from the commanded rate; brake holds. Worked in the
             // encoder's sign (forward rolling positive), set on the joint's coordinate.
@@ -711,26 +709,38 @@ impl Plant {
                 }
             };
             self.torques[i][3] = stiff * (rest - wq) - damp * wv;
-            self.set_mb_servo(leg.mb_joints[4], stiff, damp, WHEEL_SIGN * rest);
+            self.set_spring_damper(
+                leg.mb_joints[4],
+                AXIS_REVOLUTE,
+                stiff,
+                damp,
+                WHEEL_SIGN * rest,
+            );
         }
     }
 
     /// Wheel angle and rate, positive when the wheel rolls the leg forward.
     fn wheel_state(&self, leg: &LegParts) -> (f64, f64) {
-        let (q, v) = self.mb_coord(leg.mb_joints[4], 3);
+        let (q, v) = self.mb_coord(leg.mb_joints[4], AXIS_REVOLUTE);
         (WHEEL_SIGN * q, WHEEL_SIGN * v)
     }
 
-    fn set_mb_servo(&mut self, h: MultibodyJointHandle, kp: f64, kd: f64, rest: f64) {
+    /// The implicit spring (stiffness, rest) and damper of one multibody joint's single DoF.
+    fn set_spring_damper(
+        &mut self,
+        h: MultibodyJointHandle,
+        axis: usize,
+        k: f64,
+        d: f64,
+        rest: f64,
+    ) {
         if let Some((mb, link_id)) = self.multibody_joints.get_mut(h) {
             let dof = mb.link(link_id).map(|l| l.assembly_id());
             if let Some(l) = mb.link_mut(link_id) {
-                l.joint.set_spring(3, kp as f32, rest as f32);
+                l.joint.set_spring(axis, k as f32, rest as f32);
             }
-            if let Some(dof) = dof {
-                if let Some(d) = mb.damping_mut().get_mut(dof) {
-                    *d = kd as f32;
-                }
+            if let Some(damping) = dof.and_then(|i| mb.damping_mut().get_mut(i)) {
+                *damping = d as f32;
             }
         }
     }
@@ -783,8 +793,8 @@ impl Plant {
         let mut legs: [proto::LegReading; 4] = Default::default();
         for (i, leg) in self.legs.iter().enumerate() {
             let (q, v) = self.joint_state(leg);
-            let (phi, _) = self.mb_coord(leg.mb_joints[2], 3);
-            let (ext, _) = self.mb_coord(leg.mb_joints[3], 0);
+            let (phi, _) = self.mb_coord(leg.mb_joints[2], AXIS_REVOLUTE);
+            let (ext, _) = self.mb_coord(leg.mb_joints[3], AXIS_PRISMATIC);
             let (wq, wv) = self.wheel_state(leg);
             legs[i] = proto::LegReading {
                 joint_angles_rad: [q[0], q[1], q[2]],
