@@ -6,6 +6,8 @@
 pub mod bench;
 pub mod cli;
 pub mod conic;
+pub mod distributed;
 pub mod leg_control;
+pub mod net;
 pub mod planner;
 pub mod sensing;

@@ -159,6 +159,14 @@ impl GaitPlanner {
         });
     }
 
+    /// Queues an event for the next status; several in one tick travel together.
+    fn push_event(&mut self, text: String) {
+        self.pending_event = Some(match self.pending_event.take() {
+            Some(earlier) => format!("{earlier} | {text}"),
+            None => text,
+        });
+    }
+
     fn fail(&mut self, why: String) {
         self.failure = Some(why.clone());
         self.enter(Phase::Failed, why);
@@ -609,7 +617,7 @@ impl GaitPlanner {
                 self.targets = [None; 4];
                 self.stage = 1;
                 self.until = self.now + g.settle_s;
-                self.pending_event = Some(format!("touchdown of {leg}: the step is {h:.3} m high"));
+                self.push_event(format!("touchdown of {leg}: the step is {h:.3} m high"));
                 self.events.push(PhaseEvent {
                     t_s: self.now,
                     leg: Some(leg),
