@@ -159,3 +159,24 @@ fn sim_reports_standing_and_rolling_figures() {
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("--seconds"), "{}", stderr(&o));
 }
+
+#[test]
+fn climb_on_flat_ground_drives_on_and_reports_no_step() {
+    let o = hwlv(&["climb", "--step-height", "0", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["success"], true, "{v}");
+    assert_eq!(v["legs_climbed"], 0);
+    assert_eq!(v["missed_ticks"], 0);
+    let phases = v["phases"].as_array().unwrap();
+    assert!(
+        phases.iter().any(|p| p["event"]
+            .as_str()
+            .unwrap()
+            .contains("without finding a step")),
+        "{v}"
+    );
+    let o = hwlv(&["climb", "--step-height=-1"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--step-height"), "{}", stderr(&o));
+}

@@ -1,5 +1,6 @@
 //! The `hwlv` command line: one binary, one subcommand per job.
 
+mod climb;
 mod config_cmd;
 mod plan;
 pub mod sim_cmd;
@@ -28,6 +29,9 @@ pub enum Command {
     /// Plan the load redistribution for lifting one leg (section V.A): optimised support
     /// contacts, CoP, D_pr, MoS, chassis shift and the free leg's push limit.
     Plan(plan::PlanArgs),
+    /// Climb a step with the services over zenoh in one process (lockstep clock, peer to peer on
+    /// loopback). Exit status 1 with the reason when the climb does not succeed.
+    Climb(climb::ClimbArgs),
     /// Run the plant alone (servos holding the nominal posture) and report its figures.
     Sim(sim_cmd::SimArgs),
     /// Print or check configurations.
@@ -72,6 +76,7 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
         Command::Plan(args) => plan::run(cli, args, out),
         Command::Config(cmd) => config_cmd::run(cli, cmd, out),
         Command::Sim(args) => sim_cmd::run(cli, args, out),
+        Command::Climb(args) => climb::run(cli, args, out),
         Command::Bench(args) => crate::bench::run(&load_config(cli)?, args, out),
     }
 }
