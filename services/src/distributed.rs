@@ -81,6 +81,40 @@ fn decode_for(robot: &proto::RobotId, bytes: &[u8]) -> Option<proto::Message> {
     }
 }
 
+/// A service that answers each fresh message on `input` (for this robot, in sequence) with the
+/// messages `handle` returns, each sent on the output at its index.
+async fn spawn_responder(
+    session: &zenoh::Session,
+    input: String,
+    outputs: Vec<String>,
+    robot: proto::RobotId,
+    mut stop: watch::Receiver<bool>,
+    mut handle: impl FnMut(proto::Message) -> Vec<(usize, proto::Message)> + Send + 'static,
+) -> anyhow::Result<tokio::task::JoinHandle<()>> {
+    let (sub, mut rx) = subscribe(session, input).await?;
+    let mut outs = Vec::with_capacity(outputs.len());
+    for key in outputs {
+        outs.push(publisher(session, key).await?);
+    }
+    Ok(tokio::spawn(async move {
+        let _sub = sub;
+        let mut filter = proto::SeqFilter::new();
+        loop {
+            tokio::select! {
+                _ = stop.changed() => break,
+                Some(bytes) = rx.recv() => {
+                    let Some(m) = decode_for(&robot, &bytes) else { continue };
+                    if !filter.accept(m.header()).is_accepted() { continue }
+                    for (i, reply) in handle(m) {
+                        let Some(out) = outs.get(i) else { continue };
+                        if put(out, &reply).await.is_err() { return }
+                    }
+                }
+            }
+        }
+    }))
+}
+
 /// Runs the four services over zenoh in one process until the planner finishes or `seconds` of
 /// sim time pass. `max_wait` bounds the plant's wait for each tick's targets.
 pub async fn run_lockstep(
@@ -105,52 +139,47 @@ pub async fn run_lockstep(
 
     // Sensing: readings in, state out.
     let sensing_task = {
-        let (sub, mut rx) = subscribe(&sensing_session, key(proto::Stream::PlantSensors)).await?;
-        let out = publisher(&sensing_session, key(proto::Stream::SensingState)).await?;
         let mut core = Sensing::new(config);
-        let robot = robot.clone();
-        let mut stop = stop_rx.clone();
-        tokio::spawn(async move {
-            let _sub = sub;
-            let mut filter = proto::SeqFilter::new();
-            loop {
-                tokio::select! {
-                    _ = stop.changed() => break,
-                    Some(bytes) = rx.recv() => {
-                        let Some(proto::Message::SensorReadings(r)) = decode_for(&robot, &bytes) else { continue };
-                        if !filter.accept(&r.header).is_accepted() { continue }
-                        let state = core.step(&r);
-                        if put(&out, &proto::Message::SensingState(state)).await.is_err() { break }
-                    }
+        spawn_responder(
+            &sensing_session,
+            key(proto::Stream::PlantSensors),
+            vec![key(proto::Stream::SensingState)],
+            robot.clone(),
+            stop_rx.clone(),
+            move |m| match m {
+                proto::Message::SensorReadings(r) => {
+                    vec![(0, proto::Message::SensingState(core.step(&r)))]
                 }
-            }
-        })
+                _ => Vec::new(),
+            },
+        )
+        .await?
     };
 
     // Planner: states in, commands and status out.
     let planner_task = {
-        let (sub, mut rx) = subscribe(&planner_session, key(proto::Stream::SensingState)).await?;
-        let out = publisher(&planner_session, key(proto::Stream::LegCommands)).await?;
-        let status_out = publisher(&planner_session, key(proto::Stream::PlannerStatus)).await?;
         let mut core = GaitPlanner::new(config)?;
-        let robot = robot.clone();
-        let mut stop = stop_rx.clone();
-        tokio::spawn(async move {
-            let _sub = sub;
-            let mut filter = proto::SeqFilter::new();
-            loop {
-                tokio::select! {
-                    _ = stop.changed() => break,
-                    Some(bytes) = rx.recv() => {
-                        let Some(proto::Message::SensingState(s)) = decode_for(&robot, &bytes) else { continue };
-                        if !filter.accept(&s.header).is_accepted() { continue }
-                        let (cmds, status) = core.step(&s);
-                        if put(&out, &proto::Message::LegCommands(cmds)).await.is_err() { break }
-                        if put(&status_out, &proto::Message::PlannerStatus(status)).await.is_err() { break }
-                    }
+        spawn_responder(
+            &planner_session,
+            key(proto::Stream::SensingState),
+            vec![
+                key(proto::Stream::LegCommands),
+                key(proto::Stream::PlannerStatus),
+            ],
+            robot.clone(),
+            stop_rx.clone(),
+            move |m| match m {
+                proto::Message::SensingState(s) => {
+                    let (cmds, status) = core.step(&s);
+                    vec![
+                        (0, proto::Message::LegCommands(cmds)),
+                        (1, proto::Message::PlannerStatus(status)),
+                    ]
                 }
-            }
-        })
+                _ => Vec::new(),
+            },
+        )
+        .await?
     };
 
     // Leg control: a state and the commands computed from it in, joint targets out.
