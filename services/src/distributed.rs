@@ -67,6 +67,18 @@ async fn publisher(
         .map_err(|e| anyhow!("publishing on {key}: {e}"))
 }
 
+/// Waits (at most 10 s) until some subscriber matches `p`, so that nothing published at the start
+/// is lost while declarations propagate.
+async fn wait_matched(p: &zenoh::pubsub::Publisher<'_>) {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while Instant::now() < deadline {
+        if p.matching_status().await.is_ok_and(|m| m.matching()) {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+}
+
 async fn put(p: &zenoh::pubsub::Publisher<'_>, msg: &proto::Message) -> anyhow::Result<()> {
     p.put(proto::encode(msg))
         .await
@@ -98,6 +110,9 @@ async fn spawn_responder(
     }
     Ok(tokio::spawn(async move {
         let _sub = sub;
+        for out in &outs {
+            wait_matched(out).await;
+        }
         let mut filter = proto::SeqFilter::new();
         loop {
             tokio::select! {
@@ -195,6 +210,7 @@ pub async fn run_lockstep(
         let mut stop = stop_rx.clone();
         tokio::spawn(async move {
             let (_a, _b) = (sub_s, sub_c);
+            wait_matched(&out).await;
             let (mut fs, mut fc) = (proto::SeqFilter::new(), proto::SeqFilter::new());
             let mut states: std::collections::BTreeMap<u64, proto::SensingState> =
                 Default::default();
