@@ -304,45 +304,27 @@ impl Plant {
                         .can_sleep(false),
                 )
             };
-            let capsule = |from: &Point3<f64>, to: &Point3<f64>, origin: &Point3<f64>, kg: f64| {
-                let a = v32(&(from - origin));
-                let b = v32(&(to - origin));
-                ColliderBuilder::capsule_from_endpoints(a, b, link_r)
+            // A link body with its origin at `from` and a capsule from `from` to `to`.
+            let mut link =
+                |bodies: &mut RigidBodySet, from: &Point3<f64>, to: &Point3<f64>, kg: f64| {
+                    let body = mk_body(bodies, from);
+                    let collider = ColliderBuilder::capsule_from_endpoints(
+                        Vector::ZERO,
+                        v32(&(to - from)),
+                        link_r,
+                    )
                     .mass(kg as f32)
                     .friction(friction)
-                    .collision_groups(robot_groups)
-            };
+                    .collision_groups(robot_groups);
+                    colliders.insert_with_parent(collider, body, bodies);
+                    body
+                };
             let half_sensor = model.leg_masses.sensor_kg / 2.0;
-            let hip = mk_body(&mut bodies, &hip0);
-            colliders.insert_with_parent(
-                capsule(&hip0, &f2, &hip0, model.leg_masses.hip_kg),
-                hip,
-                &mut bodies,
-            );
-            let thigh = mk_body(&mut bodies, &f2);
-            colliders.insert_with_parent(
-                capsule(&f2, &knee, &f2, model.leg_masses.thigh_kg),
-                thigh,
-                &mut bodies,
-            );
-            let shank = mk_body(&mut bodies, &knee);
-            colliders.insert_with_parent(
-                capsule(&knee, &pivot, &knee, model.leg_masses.shank_kg),
-                shank,
-                &mut bodies,
-            );
-            let arm = mk_body(&mut bodies, &pivot);
-            colliders.insert_with_parent(
-                capsule(&pivot, &slider_top, &pivot, half_sensor),
-                arm,
-                &mut bodies,
-            );
-            let slider = mk_body(&mut bodies, &slider_top);
-            colliders.insert_with_parent(
-                capsule(&slider_top, &ankle, &slider_top, half_sensor),
-                slider,
-                &mut bodies,
-            );
+            let hip = link(&mut bodies, &hip0, &f2, model.leg_masses.hip_kg);
+            let thigh = link(&mut bodies, &f2, &knee, model.leg_masses.thigh_kg);
+            let shank = link(&mut bodies, &knee, &pivot, model.leg_masses.shank_kg);
+            let arm = link(&mut bodies, &pivot, &slider_top, half_sensor);
+            let slider = link(&mut bodies, &slider_top, &ankle, half_sensor);
             let wheel = mk_body(&mut bodies, &ankle);
             let r = model.wheel_radius_m as f32;
             let wheel_shape = match config.wheel.shape {
@@ -547,15 +529,14 @@ impl Plant {
     pub fn set_targets(&mut self, targets: &[proto::LegJointTarget; 4]) {
         for leg in LegId::ALL {
             let t = &targets[leg.index()];
-            let g = self.model.leg(leg).clone();
+            let limits = self.model.leg(leg).limits;
             let servo = &mut self.servos[leg.index()];
-            for j in 0..3 {
+            for (j, lim) in limits.iter().enumerate() {
                 let (p, v) = (t.position_rad[j], t.velocity_rad_s[j]);
                 if !(p.is_finite() && v.is_finite()) {
                     self.counts.refused += 1;
                     continue;
                 }
-                let lim = g.limits[j];
                 if p < lim.min_rad || p > lim.max_rad {
                     match self.config.servo.out_of_range {
                         OutOfRange::Refuse => {
