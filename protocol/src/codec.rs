@@ -32,7 +32,7 @@ pub const MAGIC: [u8; 4] = *b"HWLV";
 
 /// Version of the wire format. Any change to the bytes of any message, or to the meaning or
 /// unit of a field, bumps it; receivers refuse every other version.
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;
 
 /// Length of the fixed frame prefix (magic, version, kind, reserved, length), in bytes.
 pub const FRAME_PREFIX_LEN: usize = 12;
@@ -275,6 +275,7 @@ fn put_ground_truth(w: &mut Writer<'_>, m: &GroundTruth) {
         }
     }
     w.u32(m.terrain_contacts);
+    w.f64s(&m.centre_of_mass_m);
 }
 
 fn get_ground_truth(r: &mut Reader<'_>, header: Header) -> Result<GroundTruth, DecodeError> {
@@ -302,6 +303,7 @@ fn get_ground_truth(r: &mut Reader<'_>, header: Header) -> Result<GroundTruth, D
         chassis_angular_velocity_rad_s,
         legs,
         terrain_contacts: r.u32(n::TERRAIN_CONTACTS)?,
+        centre_of_mass_m: r.f64s(n::CENTRE_OF_MASS_M)?,
     })
 }
 
@@ -359,6 +361,7 @@ fn put_sensing_state(w: &mut Writer<'_>, m: &SensingState) {
         w.f64s(&leg.ankle_world_m);
         w.bool(leg.contact);
         w.bool(leg.step_detected);
+        w.f64(leg.wheel_travel_m);
     }
     w.opt_f64s(&m.cop_m);
     w.f64(m.roll_rad);
@@ -376,6 +379,7 @@ fn get_sensing_state(r: &mut Reader<'_>, header: Header) -> Result<SensingState,
             ankle_world_m: r.f64s(n::ANKLE_WORLD_M[i])?,
             contact: r.bool(n::CONTACT[i])?,
             step_detected: r.bool(n::STEP_DETECTED[i])?,
+            wheel_travel_m: r.f64(n::WHEEL_TRAVEL_M[i])?,
         })
     })?;
     Ok(SensingState {
@@ -429,6 +433,7 @@ fn put_leg_commands(w: &mut Writer<'_>, m: &LegCommands) {
                 w.f64(*wheel_rad_s);
             }
             LegCommand::Brake => w.u8(6),
+            LegCommand::Coast => w.u8(7),
         }
     }
     w.u64(m.source_seq);
@@ -459,6 +464,7 @@ fn get_leg_commands(r: &mut Reader<'_>, header: Header) -> Result<LegCommands, D
                 wheel_rad_s: r.f64(n::DRIVE_WHEEL_RAD_S[i])?,
             },
             6 => LegCommand::Brake,
+            7 => LegCommand::Coast,
             tag => {
                 return Err(DecodeError::InvalidTag {
                     field: n::COMMAND[i],

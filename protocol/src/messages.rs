@@ -299,6 +299,8 @@ pub struct GroundTruth {
     /// Number of contacts between the terrain and any robot body other than a wheel
     /// (a chassis or shank touching a step edge is a fault).
     pub terrain_contacts: u32,
+    /// Centre of mass of the whole robot (chassis, every link and wheel) in {W}, m.
+    pub centre_of_mass_m: [f64; 3],
 }
 
 /// What the wheel actuator of one leg does.
@@ -353,6 +355,9 @@ pub struct LegSensing {
     pub contact: bool,
     /// A step face was detected in front of this wheel.
     pub step_detected: bool,
+    /// Distance the wheel has rolled since start, by its encoder (angle × radius, forward
+    /// positive), m: the only odometry the robot has.
+    pub wheel_travel_m: f64,
 }
 
 /// Sensing → planner (and leg control, logger).
@@ -416,6 +421,9 @@ pub enum LegCommand {
     },
     /// Hold the leg, brake the wheel (wire tag 6).
     Brake,
+    /// Hold the leg, let the wheel roll free with no torque (wire tag 7): stored traction in
+    /// the legs relaxes by rolling.
+    Coast,
 }
 
 /// Planner → leg control: one command per leg.

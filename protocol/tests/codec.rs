@@ -55,8 +55,9 @@ fn variant_coverage() {
         LegCommand::ChassisShift { .. } => 4,
         LegCommand::Drive { .. } => 5,
         LegCommand::Brake => 6,
+        LegCommand::Coast => 7,
     };
-    for tag in 0..7 {
+    for tag in 0..8 {
         assert!(
             commands.iter().any(|c| cmd_tag(c) == tag),
             "LegCommand {tag}"
@@ -97,7 +98,7 @@ fn encode_into_reuses_and_clears_the_buffer() {
 
 #[test]
 fn wrong_version_is_refused() {
-    for version in [0u16, 2, 0x0100, u16::MAX] {
+    for version in [0u16, 1, 3, 0x0200, u16::MAX] {
         let mut bytes = frame(common::sensor_readings());
         bytes[4..6].copy_from_slice(&version.to_le_bytes());
         let err = decode(&bytes).unwrap_err();
@@ -322,12 +323,12 @@ fn invalid_bool_and_tags() {
     );
     // leg_commands: the first byte of the body is leg1's command tag.
     let mut bytes = frame(common::leg_commands());
-    bytes[body] = 7;
+    bytes[body] = 8;
     assert_eq!(
         decode(&bytes),
         Err(DecodeError::InvalidTag {
             field: "leg_commands.legs[0].command",
-            tag: 7
+            tag: 8
         })
     );
     // planner_status: phase, then lifted_leg flag and value.

@@ -88,15 +88,17 @@ fn ground_truth() -> BoxedStrategy<GroundTruth> {
         v3(),
         prop::array::uniform4(leg),
         any::<u32>(),
+        v3(),
     )
         .prop_map(
-            |(header, chassis, lin, ang, legs, terrain_contacts)| GroundTruth {
+            |(header, chassis, lin, ang, legs, terrain_contacts, com)| GroundTruth {
                 header,
                 chassis,
                 chassis_linear_velocity_m_s: lin,
                 chassis_angular_velocity_rad_s: ang,
                 legs,
                 terrain_contacts,
+                centre_of_mass_m: com,
             },
         )
         .boxed()
@@ -123,16 +125,26 @@ fn joint_targets() -> BoxedStrategy<JointTargets> {
 }
 
 fn sensing_state() -> BoxedStrategy<SensingState> {
-    let leg = (v3(), v3(), v3(), v3(), any::<bool>(), any::<bool>()).prop_map(
-        |(fs, fw, ap, aw, contact, step_detected)| LegSensing {
-            force_sensor_n: fs,
-            force_world_n: fw,
-            ankle_platform_m: ap,
-            ankle_world_m: aw,
-            contact,
-            step_detected,
-        },
-    );
+    let leg = (
+        v3(),
+        v3(),
+        v3(),
+        v3(),
+        any::<bool>(),
+        any::<bool>(),
+        finite(),
+    )
+        .prop_map(
+            |(fs, fw, ap, aw, contact, step_detected, travel)| LegSensing {
+                force_sensor_n: fs,
+                force_world_n: fw,
+                ankle_platform_m: ap,
+                ankle_world_m: aw,
+                contact,
+                step_detected,
+                wheel_travel_m: travel,
+            },
+        );
     (
         header(),
         prop::array::uniform4(leg),
@@ -175,6 +187,7 @@ fn leg_command() -> BoxedStrategy<LegCommand> {
         }),
         finite().prop_map(|w| LegCommand::Drive { wheel_rad_s: w }),
         Just(LegCommand::Brake),
+        Just(LegCommand::Coast),
     ]
     .boxed()
 }

@@ -17,22 +17,90 @@ use hwlv_protocol as proto;
 use hwlv_sim::{Config, Plant, Terrain};
 
 use crate::leg_control::LegControl;
+use crate::metrics::{ClimbMetrics, ClimbObserver};
 use crate::net::loopback_mesh;
-use crate::planner::{GaitPlanner, PhaseEvent};
+use crate::planner::GaitPlanner;
 use crate::sensing::Sensing;
 
-/// How a lockstep run ended.
+/// One phase change or event of the planner, as it published it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PhaseRecord {
+    pub t_s: f64,
+    pub leg: Option<hwlv_sim::LegId>,
+    pub phase: proto::Phase,
+    pub event: String,
+}
+
+/// How a run ended.
 #[derive(Clone, Debug)]
-pub struct LockstepReport {
+pub struct RunReport {
     pub ticks: u64,
     pub sim_time_s: f64,
     pub wall_time_s: f64,
-    /// Ticks on which the plant reused its last targets.
+    /// Ticks on which the plant reused its last targets (lockstep over zenoh only).
     pub missed_ticks: u64,
-    /// Phase changes, as the planner published them (sim time, phase, event).
-    pub phases: Vec<(f64, proto::Phase, String)>,
+    /// Phase changes and events, as the planner published them.
+    pub phases: Vec<PhaseRecord>,
     pub final_phase: proto::Phase,
     pub legs_climbed: u8,
+    /// Ground-truth figures (for the report; no controller sees them).
+    pub metrics: ClimbMetrics,
+}
+
+impl RunReport {
+    fn new() -> RunReport {
+        RunReport {
+            ticks: 0,
+            sim_time_s: 0.0,
+            wall_time_s: 0.0,
+            missed_ticks: 0,
+            phases: Vec::new(),
+            final_phase: proto::Phase::Idle,
+            legs_climbed: 0,
+            metrics: ClimbMetrics::default(),
+        }
+    }
+
+    /// The planner's status of one tick: phase, events, and the ground truth it stood on.
+    fn record(&mut self, st: &proto::PlannerStatus) {
+        self.final_phase = st.phase;
+        self.legs_climbed = st.legs_climbed;
+        if let Some(e) = &st.event {
+            self.phases.push(PhaseRecord {
+                t_s: st.header.sim_time_ns as f64 * 1e-9,
+                leg: st.lifted_leg,
+                phase: st.phase,
+                event: e.clone(),
+            });
+        }
+    }
+
+    /// Why the run did not succeed (the last failure, or where it stopped), `None` on success:
+    /// every leg climbed, or on flat ground (`expect_step` false) the distance driven.
+    pub fn failure(&self, expect_step: bool) -> Option<String> {
+        let no_step = self
+            .phases
+            .iter()
+            .any(|p| p.event.contains("without finding a step"));
+        let success = self.final_phase == proto::Phase::Done
+            && (self.legs_climbed == 4 || (!expect_step && no_step));
+        if success {
+            return None;
+        }
+        Some(
+            self.phases
+                .iter()
+                .rev()
+                .find(|p| p.phase == proto::Phase::Failed)
+                .map(|p| p.event.clone())
+                .unwrap_or_else(|| {
+                    format!(
+                        "stopped in phase {} after {:.1} s with {} legs climbed",
+                        self.final_phase, self.sim_time_s, self.legs_climbed
+                    )
+                }),
+        )
+    }
 }
 
 /// Subscribes `key` on `session`, forwarding every payload into a channel.
@@ -137,7 +205,7 @@ pub async fn run_lockstep(
     terrain: &Terrain,
     seconds: f64,
     max_wait: Duration,
-) -> anyhow::Result<LockstepReport> {
+) -> anyhow::Result<RunReport> {
     let robot = proto::RobotId::new(config.robot.id.clone())?;
     let key = |s: proto::Stream| s.key(&robot);
     let mut sessions = Vec::with_capacity(4);
@@ -258,15 +326,9 @@ pub async fn run_lockstep(
     let truth_out = publisher(&plant_session, key(proto::Stream::PlantTruth)).await?;
     let mut plant = Plant::new(config, terrain)?;
     let mut filter = proto::SeqFilter::new();
-    let mut report = LockstepReport {
-        ticks: 0,
-        sim_time_s: 0.0,
-        wall_time_s: 0.0,
-        missed_ticks: 0,
-        phases: Vec::new(),
-        final_phase: proto::Phase::Idle,
-        legs_climbed: 0,
-    };
+    let mut report = RunReport::new();
+    let mut observer = ClimbObserver::new(plant.model().total_weight_n());
+    let mut lifted = None;
     let mut readings = plant.sensors();
     // Start-up: until the chain answers the first reading (subscriptions propagate), republish it.
     let started = Arc::new(Instant::now());
@@ -307,7 +369,8 @@ pub async fn run_lockstep(
             &proto::Message::SensorReadings(readings.clone()),
         )
         .await?;
-        put(&truth_out, &proto::Message::GroundTruth(plant.truth())).await?;
+        let truth = plant.truth();
+        put(&truth_out, &proto::Message::GroundTruth(truth.clone())).await?;
         // Wait for this tick's targets.
         let deadline = tokio::time::Instant::now() + max_wait;
         loop {
@@ -334,15 +397,11 @@ pub async fn run_lockstep(
         // Planner status: phases, and the end of the run.
         while let Ok(bytes) = rx_st.try_recv() {
             if let Some(proto::Message::PlannerStatus(st)) = decode_for(&robot, &bytes) {
-                report.final_phase = st.phase;
-                report.legs_climbed = st.legs_climbed;
-                if let Some(e) = st.event {
-                    report
-                        .phases
-                        .push((st.header.sim_time_ns as f64 * 1e-9, st.phase, e));
-                }
+                report.record(&st);
+                lifted = st.lifted_leg;
             }
         }
+        observer.observe(report.final_phase, lifted, &truth);
         if matches!(
             report.final_phase,
             proto::Phase::Done | proto::Phase::Failed
@@ -352,6 +411,7 @@ pub async fn run_lockstep(
     }
     report.wall_time_s = wall.elapsed().as_secs_f64();
     report.sim_time_s = plant.sim_time_ns() as f64 * 1e-9;
+    report.metrics = observer.metrics();
     let _ = stop_tx.send(true);
     for t in [sensing_task, planner_task, control_task] {
         let _ = tokio::time::timeout(Duration::from_secs(2), t).await;
@@ -371,29 +431,54 @@ pub async fn run_lockstep(
     Ok(report)
 }
 
-/// The same cores in one direct loop, no transport: the baseline of the distributed run.
+/// A direct run: the report, and the plant and planner as they ended (for tests).
+pub struct DirectRun {
+    pub report: RunReport,
+    pub plant: Plant,
+    pub planner: GaitPlanner,
+}
+
+/// The same cores in one direct loop, no transport: the baseline of the distributed run. Runs
+/// until the planner finishes or `seconds` of sim time pass, then `linger_s` more (what the
+/// robot holds after the end must hold).
 pub fn run_direct(
     config: &Config,
     terrain: &Terrain,
     seconds: f64,
-) -> anyhow::Result<(Vec<PhaseEvent>, u64)> {
+    linger_s: f64,
+) -> anyhow::Result<DirectRun> {
     let mut plant = Plant::new(config, terrain)?;
     let mut sensing = Sensing::new(config);
     let mut planner = GaitPlanner::new(config)?;
     let mut control = LegControl::new(config);
+    let mut observer = ClimbObserver::new(plant.model().total_weight_n());
+    let mut report = RunReport::new();
     let dt = config.sim.time_step_s;
     let steps = (seconds / dt).round() as u64;
-    let mut ticks = 0;
+    let mut linger = (linger_s / dt).round() as u64;
+    let wall = Instant::now();
     for _ in 0..steps {
         let s = sensing.step(&plant.sensors());
-        let (cmds, _) = planner.step(&s);
+        let (cmds, status) = planner.step(&s);
+        report.record(&status);
         let t = control.step(&s, &cmds, dt);
         plant.set_targets(&t.legs);
         plant.step();
-        ticks += 1;
+        report.ticks += 1;
+        observer.observe(status.phase, status.lifted_leg, &plant.truth());
         if planner.finished() {
-            break;
+            if linger == 0 {
+                break;
+            }
+            linger -= 1;
         }
     }
-    Ok((planner.events().to_vec(), ticks))
+    report.wall_time_s = wall.elapsed().as_secs_f64();
+    report.sim_time_s = plant.sim_time_ns() as f64 * 1e-9;
+    report.metrics = observer.metrics();
+    Ok(DirectRun {
+        report,
+        plant,
+        planner,
+    })
 }

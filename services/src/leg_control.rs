@@ -65,7 +65,7 @@ fn finite(v: &[f64]) -> bool {
 fn command_is_finite(c: &proto::LegCommand) -> bool {
     use proto::LegCommand as C;
     match c {
-        C::Hold | C::Brake => true,
+        C::Hold | C::Brake | C::Coast => true,
         C::TipPosition {
             target_platform_m,
             max_speed_m_s,
@@ -166,6 +166,7 @@ impl LegControl {
                 proto::LegCommand::Hold | proto::LegCommand::Brake => {
                     (Vector3::zeros(), proto::WheelCommand::Brake)
                 }
+                proto::LegCommand::Coast => (Vector3::zeros(), proto::WheelCommand::Free),
                 proto::LegCommand::Drive { wheel_rad_s } => (
                     Vector3::zeros(),
                     proto::WheelCommand::Velocity {

@@ -95,6 +95,7 @@ impl Sensing {
                 ankle_world_m: ankle_w.coords.into(),
                 contact,
                 step_detected: pushed && self.below_s[i] >= self.hold_s,
+                wheel_travel_m: r.legs[i].wheel_angle_rad * self.model.wheel_radius_m,
             };
         }
         let cop = centre_of_pressure(&points, &loads).ok().map(|c| [c.x, c.y]);

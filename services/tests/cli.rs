@@ -97,7 +97,7 @@ fn bad_config_files_name_file_key_and_reason() {
             "reach.toml",
             default.replace(
                 "rear_nominal_deg = [0.0, -50.0, 50.0]",
-                "rear_nominal_deg = [45.0, -50.0, 50.0]",
+                "rear_nominal_deg = [60.0, -50.0, 50.0]",
             ),
             "leg.rear_nominal_deg",
             "cannot reach",

@@ -348,8 +348,8 @@ fn a_support_leg_pressed_against_the_face_is_not_moved_into_it() {
     let (c, m) = setup();
     // Leg1 detected the step; leg2 (front left) presses the same face: it may only stay or back off.
     let nominal = m.nominal_ankles();
-    let mut max_x = [f64::INFINITY; 4];
-    max_x[LegId::Leg2.index()] = nominal[LegId::Leg2.index()].x;
+    let mut limits = [(f64::NEG_INFINITY, f64::INFINITY); 4];
+    limits[LegId::Leg2.index()].1 = nominal[LegId::Leg2.index()].x;
     let free = hwlv_services::planner::plan_support(
         &c,
         &m,
@@ -368,7 +368,7 @@ fn a_support_leg_pressed_against_the_face_is_not_moved_into_it() {
         LegId::Leg1,
         BoundsMode::Kinematic,
         &m.nominal_angles(),
-        &max_x,
+        &limits,
     )
     .unwrap();
     assert!(

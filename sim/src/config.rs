@@ -146,6 +146,7 @@ pub enum OutOfRange {
 pub struct SimConfig {
     pub time_step_s: f64,
     pub solver_substeps: u32,
+    pub pgs_iterations: u32,
     pub link_radius_m: f64,
     pub seed: u64,
     pub encoder_noise_rad: f64,
@@ -233,6 +234,19 @@ pub struct GaitConfig {
     pub drive_wheel_rad_s: f64,
     pub max_drive_distance_m: f64,
     pub stop_s: f64,
+    pub relax_s: f64,
+    pub relax_force_n: f64,
+    pub stall_s: f64,
+    pub edge_margin_m: f64,
+    pub max_lower_m: f64,
+    pub detect_after_s: f64,
+    pub level_gain_m_s_per_n: f64,
+    pub level_speed_m_s: f64,
+    pub level_tolerance: f64,
+    pub level_max_s: f64,
+    pub cop_tolerance_m: f64,
+    pub cop_corrections: u32,
+    pub min_step_m: f64,
     pub relocate_speed_m_s: f64,
     pub shift_speed_m_s: f64,
     pub free_leg_speed_m_s: f64,
@@ -615,6 +629,9 @@ impl Validator<'_> {
         if sim.solver_substeps == 0 || sim.solver_substeps > 64 {
             return Err(self.err("sim.solver_substeps", "must be 1 to 64"));
         }
+        if sim.pgs_iterations == 0 || sim.pgs_iterations > 64 {
+            return Err(self.err("sim.pgs_iterations", "must be 1 to 64"));
+        }
         self.positive("sim.link_radius_m", sim.link_radius_m)?;
         for (key, v) in [
             ("sim.encoder_noise_rad", sim.encoder_noise_rad),
@@ -700,6 +717,18 @@ impl Validator<'_> {
             ("gait.force_filter_s", g.force_filter_s),
             ("gait.back_off_m", g.back_off_m),
             ("gait.stop_s", g.stop_s),
+            ("gait.relax_s", g.relax_s),
+            ("gait.relax_force_n", g.relax_force_n),
+            ("gait.stall_s", g.stall_s),
+            ("gait.edge_margin_m", g.edge_margin_m),
+            ("gait.max_lower_m", g.max_lower_m),
+            ("gait.detect_after_s", g.detect_after_s),
+            ("gait.level_gain_m_s_per_n", g.level_gain_m_s_per_n),
+            ("gait.level_speed_m_s", g.level_speed_m_s),
+            ("gait.level_tolerance", g.level_tolerance),
+            ("gait.level_max_s", g.level_max_s),
+            ("gait.cop_tolerance_m", g.cop_tolerance_m),
+            ("gait.min_step_m", g.min_step_m),
             ("gait.settle_s", g.settle_s),
             ("gait.end_hold_s", g.end_hold_s),
             ("gait.over_rise_m", g.over_rise_m),
@@ -824,7 +853,7 @@ mod tests {
         );
         let e = with(
             "rear_nominal_deg = [0.0, -50.0, 50.0]",
-            "rear_nominal_deg = [0.0, -130.0, 50.0]",
+            "rear_nominal_deg = [0.0, -170.0, 50.0]",
         )
         .unwrap_err();
         assert_eq!(e.key(), Some("leg.rear_nominal_deg"));

@@ -435,6 +435,7 @@ impl Plant {
         let params = IntegrationParameters {
             dt: config.sim.time_step_s as f32,
             num_solver_iterations: config.sim.solver_substeps as usize,
+            num_internal_pgs_iterations: config.sim.pgs_iterations as usize,
             ..Default::default()
         };
 
@@ -877,23 +878,7 @@ impl Plant {
                 contact: self.terrain_force_on(leg.wheel_collider),
             };
         }
-        let mut terrain_contacts = 0;
-        let wheels: Vec<ColliderHandle> = self.legs.iter().map(|l| l.wheel_collider).collect();
-        for &t in &self.terrain_colliders {
-            for pair in self.narrow_phase.contact_pairs_with(t) {
-                let other = if pair.collider1 == t {
-                    pair.collider2
-                } else {
-                    pair.collider1
-                };
-                if !wheels.contains(&other)
-                    && !self.terrain_colliders.contains(&other)
-                    && pair.has_any_active_contact()
-                {
-                    terrain_contacts += 1;
-                }
-            }
-        }
+        let terrain_contacts = self.terrain_contact_parts().len() as u32;
         proto::GroundTruth {
             header: self.header(),
             chassis: pose_of(c.position()),
@@ -901,7 +886,65 @@ impl Plant {
             chassis_angular_velocity_rad_s: v64(c.angvel()).into(),
             legs,
             terrain_contacts,
+            centre_of_mass_m: self.centre_of_mass().coords.into(),
         }
+    }
+
+    /// The robot bodies other than wheels that touch the terrain, named (`chassis`,
+    /// `leg2.shank`, ...): a fault, counted in the ground truth.
+    pub fn terrain_contact_parts(&self) -> Vec<String> {
+        const LINKS: [&str; 6] = [
+            "hip",
+            "thigh",
+            "shank",
+            "sensor arm",
+            "sensor slider",
+            "wheel",
+        ];
+        let wheels: Vec<ColliderHandle> = self.legs.iter().map(|l| l.wheel_collider).collect();
+        let mut out = Vec::new();
+        for &t in &self.terrain_colliders {
+            for pair in self.narrow_phase.contact_pairs_with(t) {
+                let other = if pair.collider1 == t {
+                    pair.collider2
+                } else {
+                    pair.collider1
+                };
+                if wheels.contains(&other)
+                    || self.terrain_colliders.contains(&other)
+                    || !pair.has_any_active_contact()
+                {
+                    continue;
+                }
+                let parent = self.colliders.get(other).and_then(|c| c.parent());
+                let name = parent
+                    .and_then(|b| {
+                        if b == self.chassis {
+                            return Some("chassis".to_string());
+                        }
+                        self.legs.iter().zip(LegId::ALL).find_map(|(leg, id)| {
+                            leg.bodies
+                                .iter()
+                                .position(|h| *h == b)
+                                .map(|k| format!("{id}.{}", LINKS[k]))
+                        })
+                    })
+                    .unwrap_or_else(|| "unknown body".to_string());
+                out.push(name);
+            }
+        }
+        out
+    }
+
+    /// The whole robot's centre of mass in the world (truth): chassis, every link and wheel.
+    pub fn centre_of_mass(&self) -> Point3<f64> {
+        let (mut moment, mut mass) = (nalgebra::Vector3::zeros(), 0.0);
+        for (_, b) in self.bodies.iter().filter(|(_, b)| b.is_dynamic()) {
+            let m = b.mass() as f64;
+            moment += v64(b.center_of_mass()) * m;
+            mass += m;
+        }
+        Point3::from(moment / mass.max(f64::MIN_POSITIVE))
     }
 
     /// The true joint angles of all legs (for tests comparing FK with the plant).

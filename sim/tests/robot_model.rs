@@ -206,8 +206,9 @@ fn ik_reports_unreachable_targets() {
         g.inverse(&Point3::new(f64::NAN, 0.0, 0.0), 0.0),
         Err(IkError::NotFinite { .. })
     ));
-    // Straight above the hip: beyond the hip pitch limit.
-    let above = Point3::new(0.06, -0.155, 0.2);
+    // Above the hip with the leg nearly straight: the thigh would point up, beyond the hip
+    // pitch limit (±160°).
+    let above = Point3::new(0.06, -0.155, 0.279);
     assert!(
         matches!(
             g.inverse(&above, 0.0),

@@ -13,7 +13,7 @@ async fn distributed_lockstep_matches_the_direct_loop() {
     let terrain = Terrain::with_step(c.terrain.ground_size_m, 0.5, 0.08, 2.0);
     let seconds = 6.0;
     let t0 = std::time::Instant::now();
-    let (direct, direct_ticks) = run_direct(&c, &terrain, seconds).unwrap();
+    let direct = run_direct(&c, &terrain, seconds, 0.0).unwrap().report;
     let direct_wall = t0.elapsed().as_secs_f64();
     let report = tokio::time::timeout(
         Duration::from_secs(240),
@@ -26,21 +26,15 @@ async fn distributed_lockstep_matches_the_direct_loop() {
         report.missed_ticks, 0,
         "lockstep must not miss ticks on loopback"
     );
-    assert_eq!(report.ticks, direct_ticks);
-    // One status per tick: where several phases pass in one tick, the last is the tick's phase.
-    let mut direct_phases: Vec<(u64, hwlv_protocol::Phase)> = Vec::new();
-    for e in &direct {
-        let t = (e.t_s * 1e3).round() as u64;
-        match direct_phases.last_mut() {
-            Some(last) if last.0 == t => last.1 = e.phase,
-            _ => direct_phases.push((t, e.phase)),
-        }
-    }
-    let distributed: Vec<(u64, hwlv_protocol::Phase)> = report
-        .phases
-        .iter()
-        .map(|(t, p, _)| ((t * 1e3).round() as u64, *p))
-        .collect();
+    assert_eq!(report.ticks, direct.ticks);
+    let ticks = |r: &hwlv_services::distributed::RunReport| -> Vec<(u64, hwlv_protocol::Phase)> {
+        r.phases
+            .iter()
+            .map(|p| ((p.t_s * 1e3).round() as u64, p.phase))
+            .collect()
+    };
+    let direct_phases = ticks(&direct);
+    let distributed = ticks(&report);
     assert!(direct_phases.len() >= 3, "{direct_phases:?}");
     assert_eq!(distributed, direct_phases, "same phases at the same ticks");
     eprintln!(

@@ -80,6 +80,7 @@ pub(crate) mod ground_truth {
     pub(crate) const CONTACT_FORCE_N: PerLeg = legs4!("ground_truth", "contact.force_n");
     pub(crate) const CONTACT_POINT_M: PerLeg = legs4!("ground_truth", "contact.point_m");
     pub(crate) const TERRAIN_CONTACTS: &str = "ground_truth.terrain_contacts";
+    pub(crate) const CENTRE_OF_MASS_M: &str = "ground_truth.centre_of_mass_m";
 }
 
 pub(crate) mod joint_targets {
@@ -98,6 +99,7 @@ pub(crate) mod sensing_state {
     pub(crate) const ANKLE_WORLD_M: PerLeg = legs4!("sensing_state", "ankle_world_m");
     pub(crate) const CONTACT: PerLeg = legs4!("sensing_state", "contact");
     pub(crate) const STEP_DETECTED: PerLeg = legs4!("sensing_state", "step_detected");
+    pub(crate) const WHEEL_TRAVEL_M: PerLeg = legs4!("sensing_state", "wheel_travel_m");
     pub(crate) const COP_M: &str = "sensing_state.cop_m";
     pub(crate) const ROLL_RAD: &str = "sensing_state.roll_rad";
     pub(crate) const PITCH_RAD: &str = "sensing_state.pitch_rad";

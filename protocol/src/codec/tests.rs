@@ -34,12 +34,12 @@ fn f64_count_per_kind() {
     // 4 legs × 10 + IMU 4.
     let (_, trace) = decode_traced(&encode(&examples::sensor_readings().into()));
     assert_eq!(trace.len(), 44);
-    // Chassis 7 + 3 + 3, 4 legs × 5 links × 7, two contacts × 6.
+    // Chassis 7 + 3 + 3, 4 legs × 5 links × 7, two contacts × 6, centre of mass 3.
     let (_, trace) = decode_traced(&encode(&examples::ground_truth().into()));
-    assert_eq!(trace.len(), 13 + 140 + 12);
-    // 4 legs × 12 + CoP 2 + roll, pitch.
+    assert_eq!(trace.len(), 13 + 140 + 12 + 3);
+    // 4 legs × 13 + CoP 2 + roll, pitch.
     let (_, trace) = decode_traced(&encode(&examples::sensing_state().into()));
-    assert_eq!(trace.len(), 52);
+    assert_eq!(trace.len(), 56);
 }
 
 #[test]

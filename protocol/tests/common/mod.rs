@@ -77,6 +77,7 @@ pub fn ground_truth() -> GroundTruth {
         chassis_angular_velocity_rad_s: [0.0, 0.01, -0.002],
         legs: [leg(0), leg(1), leg(2), leg(3)],
         terrain_contacts: 1,
+        centre_of_mass_m: [0.0125, -0.25, 0.1875],
     }
 }
 
@@ -111,6 +112,7 @@ pub fn sensing_state() -> SensingState {
             ankle_world_m: [0.155, -0.155 + 0.1 * k, -0.276],
             contact: i != 0,
             step_detected: i == 0,
+            wheel_travel_m: 0.0625 * k - 0.5,
         }
     };
     SensingState {
@@ -188,6 +190,9 @@ pub fn variant_examples() -> Vec<Message> {
         LegCommand::Drive { wheel_rad_s: -4.25 },
         LegCommand::Brake,
     ];
+    out.push(lc.clone().into());
+    lc.header.seq = 1001;
+    lc.legs[0] = LegCommand::Coast;
     out.push(lc.into());
     let mut jt = joint_targets();
     jt.legs[0].wheel = WheelCommand::Free;

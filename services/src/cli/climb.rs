@@ -8,7 +8,6 @@ use std::time::Duration;
 use clap::Args;
 use serde_json::json;
 
-use hwlv_protocol::Phase;
 use hwlv_sim::Terrain;
 
 use super::{bad_input, load_config, Cli, CliError};
@@ -78,55 +77,45 @@ pub fn run(cli: &Cli, args: &ClimbArgs, out: &mut dyn Write) -> Result<(), CliEr
         args.seconds,
         Duration::from_millis(args.max_wait_ms),
     ))?;
-    let no_step = report
-        .phases
-        .iter()
-        .any(|(_, _, e)| e.contains("without finding a step"));
-    let success = report.final_phase == Phase::Done
-        && (report.legs_climbed == 4 || (height == 0.0 && no_step));
-    let reason = if success {
-        None
-    } else {
-        Some(
-            report
-                .phases
-                .iter()
-                .rev()
-                .find(|(_, p, _)| *p == Phase::Failed)
-                .map(|(_, _, e)| e.clone())
-                .unwrap_or_else(|| {
-                    format!(
-                        "stopped in phase {} after {:.1} s",
-                        report.final_phase, report.sim_time_s
-                    )
-                }),
-        )
-    };
+    let reason = report.failure(height > 0.0);
+    let m = &report.metrics;
     if args.json {
         let phases: Vec<_> = report
             .phases
             .iter()
-            .map(|(t, p, e)| json!({"t_s": t, "phase": p.to_string(), "event": e}))
+            .map(|p| {
+                json!({
+                    "t_s": p.t_s,
+                    "leg": p.leg.map(|l| l.to_string()),
+                    "phase": p.phase.to_string(),
+                    "event": p.event,
+                })
+            })
             .collect();
         writeln!(
             out,
             "{}",
             json!({
-                "success": success,
+                "success": reason.is_none(),
                 "legs_climbed": report.legs_climbed,
                 "step_height_m": height,
                 "sim_time_s": report.sim_time_s,
                 "wall_time_s": report.wall_time_s,
                 "real_time_factor": report.sim_time_s / report.wall_time_s.max(1e-9),
+                "min_mos_m": m.min_mos_m,
+                "max_load_imbalance": m.max_load_imbalance,
                 "missed_ticks": report.missed_ticks,
                 "phases": phases,
                 "reason": reason,
             })
         )?;
     } else {
-        for (t, _, e) in &report.phases {
-            writeln!(out, "{t:8.3} s  {e}")?;
+        for p in &report.phases {
+            let leg = p.leg.map_or("    ".to_string(), |l| l.to_string());
+            writeln!(out, "{:8.3} s  {leg}  {}", p.t_s, p.event)?;
         }
+        let fmt =
+            |x: Option<f64>, unit: &str| x.map_or("-".to_string(), |v| format!("{v:.3}{unit}"));
         writeln!(
             out,
             "{} legs climbed; {:.1} s simulated in {:.1} s wall ({:.2}× real time), {} missed ticks.",
@@ -135,6 +124,13 @@ pub fn run(cli: &Cli, args: &ClimbArgs, out: &mut dyn Write) -> Result<(), CliEr
             report.wall_time_s,
             report.sim_time_s / report.wall_time_s.max(1e-9),
             report.missed_ticks
+        )?;
+        writeln!(
+            out,
+            "Ground truth on three legs: least MoS {}, largest load deviation from W/3 {}.",
+            fmt(m.min_mos_m, " m"),
+            m.max_load_imbalance
+                .map_or("-".to_string(), |v| format!("{:.1}%", 100.0 * v))
         )?;
     }
     match reason {

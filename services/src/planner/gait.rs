@@ -54,6 +54,39 @@ pub struct GaitPlanner {
     targets: [Option<Point3<f64>>; 4],
     /// Relocation of each support leg along x, to undo.
     relocated_dx: [f64; 4],
+    /// Ankle x in {P} of each wheel that pressed the face when the robot stopped.
+    face_x: [Option<f64>; 4],
+    /// The strongest F_x each of them sensed then, N.
+    face_fx: [f64; 4],
+    /// When the wheels began to coast, and when the free leg stopped pressing the face.
+    relax_t0: Option<f64>,
+    relaxed_at: Option<f64>,
+    /// The lowest ankle z of a lowering leg so far, and when it got there.
+    lowest: (f64, f64),
+    /// CoP corrections after the chassis shift: how many, the last one, and their sum (undone
+    /// with the shift at the reload).
+    corrections: u32,
+    correction_step: Vector3<f64>,
+    correction_total: Vector3<f64>,
+    /// Chassis moves on four wheels before the lift (when the CoG was not yet inside the
+    /// three-leg support by the margin): how many, the last one, their sum, and when the
+    /// current one ends.
+    pre_shifts: u32,
+    pre_shift_step: Vector3<f64>,
+    pre_shift_total: Vector3<f64>,
+    pre_shift_until: Option<f64>,
+    /// The free leg's ankle y in {P} at the end of the chassis shift: where it lands.
+    land_y: f64,
+    /// The chassis shift that re-centres the stance after a climb, in {W}.
+    recentre_shift: Vector3<f64>,
+    /// When the chassis lowering for a touchdown out of reach ends.
+    lowering_until: Option<f64>,
+    /// The free leg's ankle x in {P} the last time it pressed the face while climbing.
+    press_x: f64,
+    /// For each leg on the step, how far its wheel centre was past the edge at touchdown (from
+    /// where the wheel pressed the face), and the wheel's encoder travel then, m: the wheel has
+    /// since rolled on by its travel less that (a braked wheel does not move over the tread).
+    tread_m: [Option<(f64, f64)>; 4],
     pressed: bool,
     released_s: f64,
     /// Low-pass filtered F_x of the free leg, N.
@@ -94,6 +127,23 @@ impl GaitPlanner {
             plan: None,
             targets: [None; 4],
             relocated_dx: [0.0; 4],
+            face_x: [None; 4],
+            face_fx: [0.0; 4],
+            relax_t0: None,
+            relaxed_at: None,
+            lowest: (f64::INFINITY, 0.0),
+            lowering_until: None,
+            recentre_shift: Vector3::zeros(),
+            land_y: 0.0,
+            corrections: 0,
+            correction_step: Vector3::zeros(),
+            correction_total: Vector3::zeros(),
+            pre_shifts: 0,
+            pre_shift_step: Vector3::zeros(),
+            pre_shift_total: Vector3::zeros(),
+            pre_shift_until: None,
+            press_x: 0.0,
+            tread_m: [None; 4],
             pressed: false,
             released_s: 0.0,
             fx_filtered: 0.0,
@@ -133,6 +183,14 @@ impl GaitPlanner {
         &self.step_heights_m
     }
 
+    /// For each leg on the step, how far its wheel centre is past the edge by the planner's
+    /// reckoning (touchdown, then the wheel encoder), m.
+    pub fn tread_estimates_m(&self, s: &proto::SensingState) -> [Option<f64>; 4] {
+        std::array::from_fn(|i| {
+            self.tread_m[i].map(|(t, travel)| t + s.legs[i].wheel_travel_m - travel)
+        })
+    }
+
     /// `true` once the sequence has ended (done or failed).
     pub fn finished(&self) -> bool {
         matches!(self.phase, Phase::Done | Phase::Failed)
@@ -145,6 +203,9 @@ impl GaitPlanner {
         }
         self.phase = phase;
         self.stage = 0;
+        self.relax_t0 = None;
+        self.relaxed_at = None;
+        self.lowering_until = None;
         self.phase_t0 = self.now;
         self.events.push(PhaseEvent {
             t_s: self.now,
@@ -209,45 +270,15 @@ impl GaitPlanner {
     /// One planning step on the latest sensing state.
     pub fn step(&mut self, s: &proto::SensingState) -> (proto::LegCommands, proto::PlannerStatus) {
         self.now = s.header.sim_time_ns as f64 * 1e-9;
-        let g = self.config.gait.clone();
-        let cmds: [proto::LegCommand; 4] = match self.phase {
-            Phase::Idle => {
-                self.enter(Phase::Driving, "drive at constant wheel speed");
-                std::array::from_fn(|_| proto::LegCommand::Drive {
-                    wheel_rad_s: g.drive_wheel_rad_s,
-                })
-            }
-            Phase::Driving => self.driving(s),
-            Phase::StepDetected => {
-                if self.now - self.phase_t0 >= g.stop_s {
-                    self.redistribute(s);
-                }
-                std::array::from_fn(|_| proto::LegCommand::Brake)
-            }
-            Phase::RelocatingSupport => {
-                if self.now >= self.until {
-                    self.lift_free_leg(s);
-                }
-                self.hold_all_rolling()
-            }
-            Phase::ConfirmUnloaded => self.confirm_unloaded(s),
-            Phase::ShiftingChassis => self.shifting(s),
-            Phase::Climbing => self.climbing(s),
-            Phase::EndOfStep => self.end_of_step(s),
-            Phase::Touchdown => self.touchdown(s),
-            Phase::Reloading => self.reloading(s),
-            Phase::Failed => self.failed_hold(s),
-            Phase::Done | Phase::SafeHold => self.hold_all(),
-            Phase::PostureAdjust => {
-                if self.now >= self.until {
-                    self.drive_on();
-                    std::array::from_fn(|_| proto::LegCommand::Brake)
-                } else {
-                    self.hold_all()
-                }
-            }
-            Phase::Redistributing => self.hold_all(),
-        };
+        let cmds = self.commands(s);
+        self.finish_step(s, cmds)
+    }
+
+    fn finish_step(
+        &mut self,
+        s: &proto::SensingState,
+        cmds: [proto::LegCommand; 4],
+    ) -> (proto::LegCommands, proto::PlannerStatus) {
         self.seq += 1;
         let header = proto::Header::new(self.robot.clone(), self.seq, s.header.sim_time_ns);
         let status = self.status(s, header.clone());
@@ -261,15 +292,86 @@ impl GaitPlanner {
         )
     }
 
+    fn commands(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
+        let g = self.config.gait.clone();
+        match self.phase {
+            Phase::Idle => {
+                self.enter(Phase::Driving, "drive at constant wheel speed");
+                std::array::from_fn(|_| proto::LegCommand::Drive {
+                    wheel_rad_s: g.drive_wheel_rad_s,
+                })
+            }
+            Phase::Driving => self.driving(s),
+            Phase::StepDetected => self.stop_and_relax(s),
+            Phase::RelocatingSupport => {
+                if let Some(until) = self.pre_shift_until {
+                    if self.now < until {
+                        let d = self.pre_shift_step;
+                        return std::array::from_fn(|_| proto::LegCommand::ChassisShift {
+                            delta_world_m: [d.x, d.y, 0.0],
+                            max_speed_m_s: g.shift_speed_m_s,
+                        });
+                    }
+                    self.pre_shift_until = None;
+                    self.relax_t0 = None;
+                    self.relaxed_at = None;
+                }
+                if self.now >= self.until {
+                    // The rolling leaves traction stored in the legs too: relax it first.
+                    let leg = self.lifted;
+                    let pressed = |s: &proto::SensingState, f: f64| {
+                        leg.is_some_and(|l| s.legs[l.index()].force_world_n[0] < -f)
+                    };
+                    if let Some(cmds) = self.relaxing(s, pressed) {
+                        return cmds;
+                    }
+                    if self.lift_free_leg(s).is_some() || self.pre_shift_until.is_some() {
+                        return std::array::from_fn(|_| proto::LegCommand::Brake);
+                    }
+                    if self.phase != Phase::RelocatingSupport {
+                        return self.hold_all();
+                    }
+                }
+                self.hold_all_rolling()
+            }
+            Phase::ConfirmUnloaded => self.confirm_unloaded(s),
+            Phase::ShiftingChassis => self.shifting(s),
+            Phase::Climbing => self.climbing(s),
+            Phase::EndOfStep => self.end_of_step(s),
+            Phase::Touchdown => self.touchdown(s),
+            Phase::Reloading => self.reloading(s),
+            Phase::Failed => self.failed_hold(s),
+            Phase::Done | Phase::SafeHold => self.hold_all(),
+            Phase::PostureAdjust => self.posture_adjust(s),
+            Phase::Redistributing => self.hold_all(),
+        }
+    }
+
+    /// The legs that may meet the step next: the front legs first, the rear legs once both
+    /// front legs have climbed (a rear leg cannot meet the step before).
+    fn may_detect(&self, leg: LegId) -> bool {
+        let fronts_up = self.climbed[LegId::Leg1.index()] && self.climbed[LegId::Leg2.index()];
+        !self.climbed[leg.index()] && (leg.is_front() || fronts_up)
+    }
+
     fn driving(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
         let g = &self.config.gait;
-        let drive: [proto::LegCommand; 4] = std::array::from_fn(|_| proto::LegCommand::Drive {
-            wheel_rad_s: g.drive_wheel_rad_s,
+        // The legs that may meet the step roll free, pushed by the others: the torsion spring of
+        // a driven wheel also feels its own traction, so only a free wheel reads the face alone.
+        let drive: [proto::LegCommand; 4] = std::array::from_fn(|i| {
+            if self.may_detect(LegId::ALL[i]) {
+                proto::LegCommand::Coast
+            } else {
+                proto::LegCommand::Drive {
+                    wheel_rad_s: g.drive_wheel_rad_s,
+                }
+            }
         });
         // Dead reckoning of the distance driven (no sensor knows the absolute position).
         if self.phase == Phase::Driving {
-            self.driven_m += (g.drive_wheel_rad_s * self.model.wheel_radius_m).abs()
-                * self.config.sim.time_step_s;
+            let step =
+                g.drive_wheel_rad_s * self.model.wheel_radius_m * self.config.sim.time_step_s;
+            self.driven_m += step.abs();
         }
         if self.done_drive_until.is_none() && self.driven_m > g.max_drive_distance_m {
             let n = self.legs_climbed();
@@ -304,17 +406,18 @@ impl GaitPlanner {
             };
         }
         let hold = self.config.detection.hold_s;
-        // Front legs first, then the rear legs (section V): a rear leg cannot meet the step
-        // before both front legs are on it, so its force then is not a step.
-        let fronts_up = self.climbed[LegId::Leg1.index()] && self.climbed[LegId::Leg2.index()];
-        let found = LegId::ALL.into_iter().find(|l| {
-            !self.climbed[l.index()]
-                && (l.is_front() || fronts_up)
-                && self.flagged_s[l.index()] >= hold
-        });
+        if self.now - self.phase_t0 < g.detect_after_s {
+            return drive;
+        }
+        // Front legs first, then the rear legs (section V).
+        let found = LegId::ALL
+            .into_iter()
+            .find(|l| self.may_detect(*l) && self.flagged_s[l.index()] >= hold);
         if let Some(leg) = found {
             self.lifted = Some(leg);
             self.targets = [None; 4];
+            self.face_x = [None; 4];
+            self.face_fx = [0.0; 4];
             let fx = s.legs[leg.index()].force_world_n[0];
             self.enter(
                 Phase::StepDetected,
@@ -325,32 +428,91 @@ impl GaitPlanner {
         drive
     }
 
+    /// Brake until the robot stands, then let the wheels coast so that the traction stored in
+    /// the legs (the wheels behind pushed the one stalled at the face) relaxes by rolling; then
+    /// plan the support. Which wheels press the face is noted while braked, before the
+    /// relaxation takes their force away.
+    fn stop_and_relax(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
+        let g = &self.config.gait;
+        let t = self.now - self.phase_t0;
+        if t < g.stop_s {
+            let threshold = self.config.detection.force_x_threshold_n;
+            for i in 0..4 {
+                let fx = s.legs[i].force_world_n[0];
+                if fx < -0.5 * threshold {
+                    self.face_x[i] = Some(s.legs[i].ankle_platform_m[0]);
+                    self.face_fx[i] = self.face_fx[i].min(fx);
+                }
+            }
+            return std::array::from_fn(|_| proto::LegCommand::Brake);
+        }
+        let leg = self.lifted;
+        let pressed = |s: &proto::SensingState, f: f64| {
+            leg.is_some_and(|l| s.legs[l.index()].force_world_n[0] < -f)
+        };
+        if let Some(cmds) = self.relaxing(s, pressed) {
+            return cmds;
+        }
+        self.redistribute(s);
+        std::array::from_fn(|_| proto::LegCommand::Brake)
+    }
+
+    /// Every wheel coasts while `stressed(state, relax_force_n)` holds (with the wheels free,
+    /// a sensed F_x is the horizontal force on the wheel alone), for at most `gait.relax_s`;
+    /// then all brake and settle. `None` once done.
+    fn relaxing(
+        &mut self,
+        s: &proto::SensingState,
+        stressed: impl Fn(&proto::SensingState, f64) -> bool,
+    ) -> Option<[proto::LegCommand; 4]> {
+        let g = &self.config.gait;
+        let t0 = *self.relax_t0.get_or_insert(self.now);
+        if self.relaxed_at.is_none() {
+            if !stressed(s, g.relax_force_n) || self.now - t0 >= g.relax_s {
+                self.relaxed_at = Some(self.now);
+            } else {
+                return Some(std::array::from_fn(|_| proto::LegCommand::Coast));
+            }
+        }
+        if self.relaxed_at.is_some_and(|t| self.now - t < g.settle_s) {
+            return Some(std::array::from_fn(|_| proto::LegCommand::Brake));
+        }
+        None
+    }
+
     fn redistribute(&mut self, s: &proto::SensingState) {
         let Some(leg) = self.lifted else {
             return self.fail("no lifted leg".into());
         };
         self.enter(Phase::Redistributing, format!("optimise support for {leg}"));
         let angles = self.angles(s);
-        // A support wheel that also presses the face stays where it is, or moves back.
-        let threshold = self.config.detection.force_x_threshold_n;
-        let max_x: [f64; 4] = std::array::from_fn(|i| {
-            if s.legs[i].force_world_n[0] < -0.5 * threshold {
-                s.legs[i].ankle_platform_m[0]
-            } else {
-                f64::INFINITY
-            }
+        // A support wheel that also pressed the face stays where it is, or moves back; one on
+        // the step keeps edge_margin_m of tread behind it.
+        let margin = self.config.gait.edge_margin_m;
+        let limits: [(f64, f64); 4] = std::array::from_fn(|i| {
+            let x = s.legs[i].ankle_platform_m[0];
+            let hi = self.face_x[i].map_or(f64::INFINITY, |f| f.min(x));
+            let lo = self.tread_m[i].map_or(f64::NEG_INFINITY, |(t, travel)| {
+                let tread = t + s.legs[i].wheel_travel_m - travel;
+                x - (tread - margin)
+            });
+            (lo, hi)
         });
-        let plan = match plan_support_with(
+        let mut plan = match plan_support_with(
             &self.config,
             &self.model,
             leg,
             self.config.planner.bounds,
             &angles,
-            &max_x,
+            &limits,
         ) {
             Ok(p) => p,
             Err(e) => return self.fail(format!("support plan for {leg}: {e}")),
         };
+        // While the chassis stands on three legs the free leg travels forward (back off, to
+        // the face, over the edge) and carries the CoG with it: aim the CoG behind the target by
+        // its move to the middle of that travel, so that it passes over the target mid-climb.
+        plan.shift.shift_m.x -= self.free_leg_cog_drift(&angles, leg, s);
         let mut longest: f64 = 0.0;
         for l in LegId::ALL {
             let a = Self::ankle(s, l);
@@ -372,8 +534,33 @@ impl GaitPlanner {
             plan.push.max_push_n
         );
         self.plan = Some(plan);
+        self.corrections = 0;
+        self.correction_total = Vector3::zeros();
+        self.pre_shifts = 0;
+        self.pre_shift_total = Vector3::zeros();
+        self.pre_shift_until = None;
         self.until = self.now + self.motion_time(longest, self.config.gait.relocate_speed_m_s);
         self.enter(Phase::RelocatingSupport, note);
+    }
+
+    /// How far the whole robot's CoG moves in x when the free leg goes from where it stands to
+    /// the middle of its travel while climbing (lifted, half way from backed off to over the
+    /// edge), m.
+    fn free_leg_cog_drift(
+        &self,
+        angles: &[JointAngles; 4],
+        leg: LegId,
+        s: &proto::SensingState,
+    ) -> f64 {
+        let g = &self.config.gait;
+        let a = Self::ankle(s, leg);
+        let mid = a + Vector3::new(0.5 * (g.over_edge_m - g.back_off_m), 0.0, g.lift_clear_m);
+        let Some(q) = self.model.leg(leg).inverse_or_nearest(&mid, 0.0) else {
+            return 0.0;
+        };
+        let mut moved = *angles;
+        moved[leg.index()] = q.angles;
+        self.model.centre_of_gravity(&moved).0.x - self.model.centre_of_gravity(angles).0.x
     }
 
     /// Support legs rolling to their relocated x, others holding.
@@ -386,8 +573,11 @@ impl GaitPlanner {
         })
     }
 
-    fn lift_free_leg(&mut self, s: &proto::SensingState) {
-        let Some(leg) = self.lifted else { return };
+    /// Lifts the free leg once the CoG is inside the other three legs' support by the margin;
+    /// until then (and at most twice) the chassis first moves half of its remaining planned
+    /// shift on all four wheels. Returns the commands of such a pre-shift.
+    fn lift_free_leg(&mut self, s: &proto::SensingState) -> Option<[proto::LegCommand; 4]> {
+        let leg = self.lifted?;
         // Safe to lift: the whole robot's CoG must be inside the three-leg support.
         let angles = self.angles(s);
         let (cog, _) = self.model.centre_of_gravity(&angles);
@@ -406,22 +596,39 @@ impl GaitPlanner {
             .map(|p| p.margin_of_stability(&Point2::new(w.x, w.y)))
             .unwrap_or(f64::NEG_INFINITY);
         if mos < self.config.planner.min_mos_m {
-            return self.fail(format!(
+            if self.pre_shifts < 2 {
+                self.pre_shifts += 1;
+                let step = 0.5 * (self.total_shift(false) - self.pre_shift_total);
+                self.pre_shift_total += step;
+                self.pre_shift_step = step;
+                self.pre_shift_until = Some(
+                    self.now + self.motion_time(step.norm(), self.config.gait.shift_speed_m_s),
+                );
+                self.push_event(format!(
+                    "CoG {mos:.3} m inside the three-leg support: the chassis moves ({:+.3}, {:+.3}) m on four wheels first",
+                    step.x, step.y
+                ));
+                return None;
+            }
+            self.fail(format!(
                 "{leg}: CoG only {mos:.3} m inside the support; not lifting"
             ));
+            return None;
         }
         // Support legs hold where leg control has them (braked); only the free leg moves.
         self.targets = [None; 4];
         let g = &self.config.gait;
         self.ground_z = Self::ankle(s, leg).z;
-        let lifted = Self::ankle(s, leg) + Vector3::new(-g.back_off_m, 0.0, g.lift_clear_m);
-        self.targets[leg.index()] = Some(lifted);
-        self.until =
-            self.now + self.motion_time(g.lift_clear_m.hypot(g.back_off_m), g.free_leg_speed_m_s);
+        // First back off the face on the ground, the wheel rolling (the chassis, pressed
+        // towards the face by what the legs still store, follows a few mm), then lift.
+        let back = Self::ankle(s, leg) + Vector3::new(-g.back_off_m, 0.0, 0.0);
+        self.targets[leg.index()] = Some(back);
+        self.until = self.now + self.motion_time(g.back_off_m, g.free_leg_speed_m_s);
         self.enter(
             Phase::ConfirmUnloaded,
             format!("lift {leg} clear; CoG MoS {mos:.3} m"),
         );
+        None
     }
 
     fn confirm_unloaded(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
@@ -429,6 +636,14 @@ impl GaitPlanner {
         let Some(leg) = self.lifted else { return cmds };
         if self.now < self.until {
             return cmds;
+        }
+        if self.stage == 0 {
+            self.stage = 1;
+            let g = &self.config.gait;
+            let up = self.targets[leg.index()].map(|t| t + Vector3::new(0.0, 0.0, g.lift_clear_m));
+            self.targets[leg.index()] = up;
+            self.until = self.now + self.motion_time(g.lift_clear_m, g.free_leg_speed_m_s);
+            return self.hold_all();
         }
         let fz = s.legs[leg.index()].force_world_n[2];
         if (fz + self.hanging_n).abs() > self.config.gait.unloaded_tolerance_n {
@@ -438,11 +653,7 @@ impl GaitPlanner {
             ));
             return cmds;
         }
-        let shift = self
-            .plan
-            .as_ref()
-            .map(|p| p.shift.shift_m)
-            .unwrap_or_default();
+        let shift = self.remaining_shift();
         self.until = self.now + self.motion_time(shift.norm(), self.config.gait.shift_speed_m_s);
         self.enter(
             Phase::ShiftingChassis,
@@ -451,12 +662,13 @@ impl GaitPlanner {
         cmds
     }
 
+    /// The planned chassis shift (`sign` +1), or its undoing with the CoP corrections (−1).
     fn shift_commands(&self, sign: f64, with_lifted: bool) -> [proto::LegCommand; 4] {
-        let shift = self
-            .plan
-            .as_ref()
-            .map(|p| p.shift.shift_m)
-            .unwrap_or_default();
+        let shift = if sign < 0.0 {
+            self.total_shift(true)
+        } else {
+            self.remaining_shift()
+        };
         let delta = [sign * shift.x, sign * shift.y, 0.0];
         std::array::from_fn(|i| {
             let l = LegId::ALL[i];
@@ -473,27 +685,133 @@ impl GaitPlanner {
         })
     }
 
+    /// The planned shift less what was made on four wheels before the lift.
+    fn remaining_shift(&self) -> Vector3<f64> {
+        self.total_shift(false) - self.pre_shift_total
+    }
+
+    /// The planned shift, plus the CoP corrections made after it when `with_corrections`.
+    fn total_shift(&self, with_corrections: bool) -> Vector3<f64> {
+        let planned = self
+            .plan
+            .as_ref()
+            .map(|p| p.shift.shift_m)
+            .unwrap_or_default();
+        let planned = Vector3::new(planned.x, planned.y, 0.0);
+        if with_corrections {
+            planned + self.correction_total
+        } else {
+            planned
+        }
+    }
+
     fn shifting(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
         // The free leg shifts with the others, in the air: it keeps its place over the ground,
         // so that it lands where it would stand once the chassis is back.
-        let cmds = self.shift_commands(1.0, true);
-        if self.now >= self.until {
-            if let Some(leg) = self.lifted {
-                self.climb_start_z = Self::ankle(s, leg).z;
+        let mut cmds = self.shift_commands(1.0, true);
+        if self.stage == 3 {
+            // The free leg moves to its own plane.
+            if self.now < self.until {
+                return self.hold_all();
             }
-            self.pressed = false;
-            self.released_s = 0.0;
-            self.fx_filtered = 0.0;
-            let f = self
-                .plan
-                .as_ref()
-                .map_or(self.config.planner.climb_force_x_n, |p| p.climb_force_x_n);
-            self.enter(
-                Phase::Climbing,
-                format!("hybrid control at f_x,desired = {f:.1} N"),
-            );
+            return self.start_climb(s);
+        }
+        if self.stage == 2 {
+            // A correction: the chassis moves by the CoP error.
+            let d = self.correction_step;
+            cmds = std::array::from_fn(|_| proto::LegCommand::ChassisShift {
+                delta_world_m: [d.x, d.y, 0.0],
+                max_speed_m_s: self.config.gait.shift_speed_m_s,
+            });
+            if self.now >= self.until {
+                self.stage = 1;
+                self.relax_t0 = None;
+                self.relaxed_at = None;
+            }
+            return cmds;
+        }
+        if self.now >= self.until {
+            self.stage = self.stage.max(1);
+            // The shift leaves traction stored in the support legs; at different heights it
+            // would shift their loads: let it relax by rolling before the climb.
+            let free = self.lifted;
+            let stressed = |s: &proto::SensingState, f: f64| {
+                LegId::ALL
+                    .into_iter()
+                    .filter(|l| Some(*l) != free)
+                    .any(|l| s.legs[l.index()].force_world_n[0].abs() > f)
+            };
+            if let Some(mut relax) = self.relaxing(s, stressed) {
+                // The free leg holds in the air.
+                if let Some(l) = free {
+                    relax[l.index()] = cmds[l.index()].clone();
+                }
+                return relax;
+            }
+            if let Some(err) = self.cop_error(s) {
+                let g = &self.config.gait;
+                if g.cop_corrections > 0
+                    && err.norm() > g.cop_tolerance_m
+                    && self.corrections < g.cop_corrections
+                {
+                    self.corrections += 1;
+                    self.correction_step = err;
+                    self.correction_total += err;
+                    self.stage = 2;
+                    self.until = self.now + self.motion_time(err.norm(), g.shift_speed_m_s);
+                    return cmds;
+                }
+            }
+            if let Some(leg) = self.lifted {
+                // Climb in the leg's own plane (no abduction), so that a leg raised high keeps
+                // its reach; it moves back out to land where it keeps its place over the
+                // ground. It moves there before the climb, so that the loads settle first.
+                let a = Self::ankle(s, leg);
+                self.land_y = a.y;
+                let plane_y = self.model.nominal_ankles()[leg.index()].y;
+                self.targets[leg.index()] = Some(Point3::new(a.x, plane_y, a.z));
+                self.until = self.now
+                    + self.motion_time((plane_y - a.y).abs(), self.config.gait.free_leg_speed_m_s);
+                self.stage = 3;
+                return self.hold_all();
+            }
         }
         cmds
+    }
+
+    fn start_climb(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
+        if let Some(leg) = self.lifted {
+            self.targets[leg.index()] = None;
+            self.climb_start_z = Self::ankle(s, leg).z;
+        }
+        self.pressed = false;
+        self.released_s = 0.0;
+        self.fx_filtered = 0.0;
+        let f = self
+            .plan
+            .as_ref()
+            .map_or(self.config.planner.climb_force_x_n, |p| p.climb_force_x_n);
+        self.enter(
+            Phase::Climbing,
+            format!("hybrid control at f_x,desired = {f:.1} N"),
+        );
+        self.hold_all()
+    }
+
+    /// Target centre of pressure (the centroid of the support contacts: equal loads) less the
+    /// sensed one, in {W} axes; `None` without a lifted leg or a sensed CoP.
+    fn cop_error(&self, s: &proto::SensingState) -> Option<Vector3<f64>> {
+        let free = self.lifted?;
+        let cop = s.cop_m?;
+        let support: Vec<[f64; 3]> = LegId::ALL
+            .into_iter()
+            .filter(|l| *l != free)
+            .map(|l| s.legs[l.index()].ankle_world_m)
+            .collect();
+        let n = support.len() as f64;
+        let cx = support.iter().map(|a| a[0]).sum::<f64>() / n;
+        let cy = support.iter().map(|a| a[1]).sum::<f64>() / n;
+        Some(Vector3::new(cx - cop[0], cy - cop[1], 0.0))
     }
 
     fn climbing(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
@@ -511,6 +829,7 @@ impl GaitPlanner {
         let fx = self.fx_filtered;
         if fx < -2.0 * g.end_force_n {
             self.pressed = true;
+            self.press_x = Self::ankle(s, leg).x;
         }
         if self.pressed && fx > -g.end_force_n {
             self.released_s += dt;
@@ -564,22 +883,28 @@ impl GaitPlanner {
     /// The highest tip z the leg can hold at its current x with the knee margin, less the rise
     /// over the edge still to come.
     fn max_tip_z(&self, leg: LegId, a: &Point3<f64>) -> f64 {
-        let g = self.model.leg(leg);
         let margin = self.config.planner.knee_margin_deg.to_radians();
-        let mut lo = a.z;
-        let mut hi = a.z + 0.4;
-        if g.inverse(&Point3::new(a.x, a.y, hi), margin).is_ok() {
-            return hi;
+        self.reach_z(leg, a, 0.4, margin) - self.config.gait.over_rise_m
+    }
+
+    /// The farthest tip z the leg reaches at the x and y of `a`, searching from `a.z` by up to
+    /// `range` (up when positive, down when negative), keeping the knee `margin`.
+    fn reach_z(&self, leg: LegId, a: &Point3<f64>, range: f64, margin: f64) -> f64 {
+        let g = self.model.leg(leg);
+        let ok = |z: f64| g.inverse(&Point3::new(a.x, a.y, z), margin).is_ok();
+        let (mut inside, mut outside) = (a.z, a.z + range);
+        if ok(outside) {
+            return outside;
         }
         for _ in 0..40 {
-            let mid = 0.5 * (lo + hi);
-            if g.inverse(&Point3::new(a.x, a.y, mid), margin).is_ok() {
-                lo = mid;
+            let mid = 0.5 * (inside + outside);
+            if ok(mid) {
+                inside = mid;
             } else {
-                hi = mid;
+                outside = mid;
             }
         }
-        lo - self.config.gait.over_rise_m
+        inside
     }
 
     fn end_of_step(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
@@ -594,6 +919,7 @@ impl GaitPlanner {
                 self.targets[leg.index()] = Some(a + Vector3::new(g.over_edge_m, 0.0, 0.0));
                 self.until = self.now + self.motion_time(g.over_edge_m, g.free_leg_speed_m_s);
             } else {
+                self.lowest = (f64::INFINITY, self.now);
                 self.enter(Phase::Touchdown, format!("{leg} over the edge; lowering"));
             }
         }
@@ -611,40 +937,93 @@ impl GaitPlanner {
         if self.stage == 0 {
             // Landed on the tread (the wheel has passed the face: it rose clear and moved over).
             if fz > g.touchdown_force_n {
-                let h = a.z - self.ground_z;
-                self.step_heights_m.push(h);
-                self.heights[leg.index()] = h;
-                self.targets = [None; 4];
-                self.stage = 1;
-                self.until = self.now + g.settle_s;
-                self.push_event(format!("touchdown of {leg}: the step is {h:.3} m high"));
-                self.events.push(PhaseEvent {
-                    t_s: self.now,
-                    leg: Some(leg),
-                    phase: Phase::Touchdown,
-                    note: format!("touchdown, step {h:.3} m"),
-                });
+                self.land(s, leg, &a, "");
+                return self.hold_all();
+            }
+            // A leg that stops going down has reached the end of its reach and can press no
+            // harder: a wheel that touches there has landed; one that does not found no ground.
+            if a.z < self.lowest.0 - 0.001 {
+                self.lowest = (a.z, self.now);
+            }
+            let at_reach = self.now - self.lowest.1 > g.stall_s;
+            if at_reach && fz > self.config.detection.contact_force_n {
+                self.land(s, leg, &a, "at the end of its reach");
                 return self.hold_all();
             }
             if a.z < self.ground_z - 0.02 {
                 self.fail(format!("{leg}: no ground found below the edge"));
                 return self.hold_all();
             }
+            if at_reach {
+                // Out of reach above the tread: lower the chassis on the support legs (their
+                // tips rise in {P}), up to max_lower_m, until the wheel touches.
+                let until = *self.lowering_until.get_or_insert_with(|| {
+                    self.now + g.max_lower_m / g.shift_speed_m_s + g.settle_s
+                });
+                if self.now >= until {
+                    self.fail(format!(
+                        "{leg}: no ground found below the edge within reach, with the chassis \
+                         {:.3} m lower",
+                        g.max_lower_m
+                    ));
+                    return self.hold_all();
+                }
+                for l in LegId::ALL.into_iter().filter(|l| *l != leg) {
+                    cmds[l.index()] = proto::LegCommand::ChassisShift {
+                        delta_world_m: [0.0, 0.0, -g.max_lower_m],
+                        max_speed_m_s: g.shift_speed_m_s,
+                    };
+                }
+            }
+            let vy = (self.config.control.tip_gain_per_s * (self.land_y - a.y))
+                .clamp(-g.free_leg_speed_m_s, g.free_leg_speed_m_s);
             cmds[leg.index()] = proto::LegCommand::TipVelocity {
-                velocity_world_m_s: [0.0, 0.0, -g.free_leg_speed_m_s],
+                velocity_world_m_s: [0.0, vy, -g.free_leg_speed_m_s],
             };
             return cmds;
         }
         if self.now >= self.until {
-            let shift = self
-                .plan
-                .as_ref()
-                .map(|p| p.shift.shift_m)
-                .unwrap_or_default();
+            let shift = self.total_shift(true);
             self.until = self.now + self.motion_time(shift.norm(), g.shift_speed_m_s);
             self.enter(Phase::Reloading, "chassis and support legs back to nominal");
         }
         cmds
+    }
+
+    /// The free leg has landed on the tread: its rise is the step's height. A leg that came
+    /// down at the level it started from never got over the edge: the climb stops there.
+    fn land(&mut self, s: &proto::SensingState, leg: LegId, a: &Point3<f64>, how: &str) {
+        let h = a.z - self.ground_z;
+        if h < self.config.gait.min_step_m {
+            self.targets = [None; 4];
+            self.fail(format!(
+                "{leg} came down {h:.3} m above where it started: it did not get onto the step"
+            ));
+            return;
+        }
+        self.step_heights_m.push(h);
+        self.heights[leg.index()] = h;
+        self.tread_m[leg.index()] = Some((
+            a.x - (self.press_x + self.model.wheel_radius_m),
+            s.legs[leg.index()].wheel_travel_m,
+        ));
+        self.targets = [None; 4];
+        self.stage = 1;
+        self.until = self.now + self.config.gait.settle_s;
+        let how = if how.is_empty() {
+            String::new()
+        } else {
+            format!(" {how}")
+        };
+        self.push_event(format!(
+            "touchdown of {leg}{how}: the step is {h:.3} m high"
+        ));
+        self.events.push(PhaseEvent {
+            t_s: self.now,
+            leg: Some(leg),
+            phase: Phase::Touchdown,
+            note: format!("touchdown{how}, step {h:.3} m"),
+        });
     }
 
     fn reloading(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
@@ -673,7 +1052,7 @@ impl GaitPlanner {
                     self.climbed[leg.index()] = true;
                     self.relocated_dx = [0.0; 4];
                     self.plan = None;
-                    self.posture(s);
+                    self.recentre(s);
                     return self.hold_all();
                 }
                 self.hold_all_rolling()
@@ -706,26 +1085,144 @@ impl GaitPlanner {
     }
 
     /// Chassis posture after a leg has climbed: every leg back to its nominal depth below the
-    /// chassis, plus the step height it measured if it stands on the step, so that the chassis
-    /// is level at its nominal height over the ground (servo sag and the manoeuvres drift it).
+    /// chassis, less the step height it measured if it stands on the step, so that the chassis
+    /// is level at its nominal height over the lowest ground a leg stands on (servo sag and the
+    /// manoeuvres drift it). Once all four stand on the step the chassis rises with them.
+    /// After the reload, the stance is re-centred under the chassis: each climbed leg stands
+    /// where it landed, ahead of its nominal place. The legs roll to a common offset from their
+    /// nominal x (a leg on the step keeps edge_margin_m of tread behind it, a wheel that pressed
+    /// the face does not roll forward), then the chassis shifts by the mean offset in x and y with
+    /// the wheels locked.
+    fn recentre(&mut self, s: &proto::SensingState) {
+        let nominal = self.model.nominal_ankles();
+        let off: [Vector3<f64>; 4] =
+            std::array::from_fn(|i| Self::ankle(s, LegId::ALL[i]) - nominal[i]);
+        let mean_x = off.iter().map(|o| o.x).sum::<f64>() / 4.0;
+        let margin = self.config.gait.edge_margin_m;
+        let mut longest: f64 = 0.0;
+        for l in LegId::ALL {
+            let i = l.index();
+            let mut dx = mean_x - off[i].x;
+            if let Some((t, travel)) = self.tread_m[i] {
+                let tread = t + s.legs[i].wheel_travel_m - travel;
+                dx = dx.max((margin - tread).min(0.0));
+            }
+            if self.face_x[i].is_some() {
+                dx = dx.min(0.0);
+            }
+            self.relocated_dx[i] = dx;
+            self.targets[i] = Some(Self::ankle(s, l) + Vector3::new(dx, 0.0, 0.0));
+            longest = longest.max(dx.abs());
+        }
+        let n = 4.0;
+        // A wheel still at the face stays there while the chassis moves: the chassis goes no
+        // more than 1 cm ahead of it, or the leg would lean onto the step edge.
+        let mut shift_x = (0..4).map(|i| off[i].x + self.relocated_dx[i]).sum::<f64>() / n;
+        for (i, o) in off.iter().enumerate() {
+            if self.face_x[i].is_some() && !self.climbed[i] {
+                shift_x = shift_x.min(o.x + 0.01);
+            }
+        }
+        self.recentre_shift = Vector3::new(shift_x, off.iter().map(|o| o.y).sum::<f64>() / n, 0.0);
+        self.until = self.now + self.motion_time(longest, self.config.gait.relocate_speed_m_s);
+        self.enter(
+            Phase::PostureAdjust,
+            format!(
+                "stance re-centred: legs roll to a common offset, then the chassis shifts ({:+.3}, {:+.3}) m",
+                self.recentre_shift.x, self.recentre_shift.y
+            ),
+        );
+    }
+
     fn posture(&mut self, s: &proto::SensingState) {
         let g = self.config.gait.clone();
         let nominal = self.model.nominal_ankles();
+        // One step, one height: the mean of what the climbed legs measured (each measurement
+        // is off by a few mm; legs set to different heights would rock the stance).
+        let climbed: Vec<f64> = (0..4)
+            .filter(|i| self.climbed[*i])
+            .map(|i| self.heights[i])
+            .collect();
+        let step = climbed.iter().sum::<f64>() / climbed.len().max(1) as f64;
+        let up: [f64; 4] = std::array::from_fn(|i| if self.climbed[i] { step } else { 0.0 });
+        // Nominal height over the lowest ground any leg stands on.
+        let base = up.iter().copied().fold(f64::INFINITY, f64::min);
         let mut longest: f64 = 0.0;
         for l in LegId::ALL {
             let i = l.index();
             let a = Self::ankle(s, l);
-            let up = if self.climbed[i] {
-                self.heights[i]
-            } else {
-                0.0
-            };
-            let target = Point3::new(a.x, a.y, nominal[i].z + up);
+            let target = Point3::new(a.x, a.y, nominal[i].z + up[i] - base);
             longest = longest.max((target.z - a.z).abs());
             self.targets[i] = Some(target);
         }
         self.until = self.now + self.motion_time(longest, g.free_leg_speed_m_s);
-        self.enter(Phase::PostureAdjust, "chassis level at nominal height");
+        self.stage = 2;
+        self.push_event("chassis level at nominal height".into());
+    }
+
+    /// Posture after a climb: the legs to their nominal depths, then the loads evened out (a
+    /// four-wheel stance is statically indeterminate: a leg a few mm long carries more).
+    fn posture_adjust(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
+        let g = self.config.gait.clone();
+        if self.stage == 0 {
+            if self.now < self.until {
+                return self.hold_all_rolling();
+            }
+            self.relocated_dx = [0.0; 4];
+            self.targets = [None; 4];
+            self.stage = 1;
+            self.until = self.now + self.motion_time(self.recentre_shift.norm(), g.shift_speed_m_s);
+        }
+        if self.stage == 1 {
+            if self.now < self.until {
+                let d = self.recentre_shift;
+                return std::array::from_fn(|_| proto::LegCommand::ChassisShift {
+                    delta_world_m: [d.x, d.y, 0.0],
+                    max_speed_m_s: g.shift_speed_m_s,
+                });
+            }
+            self.posture(s);
+            return self.hold_all();
+        }
+        if self.stage == 2 {
+            if self.now < self.until {
+                return self.hold_all();
+            }
+            self.stage = 3;
+            self.until = self.now + g.level_max_s;
+            self.released_s = 0.0;
+        }
+        if self.stage == 3 {
+            let loads: [f64; 4] =
+                std::array::from_fn(|i| s.legs[i].force_world_n[2] + self.hanging_n);
+            let mean = loads.iter().sum::<f64>() / 4.0;
+            let worst = loads.iter().map(|f| (f - mean).abs()).fold(0.0, f64::max);
+            let dt = self.config.sim.time_step_s;
+            self.released_s = if worst <= g.level_tolerance * mean {
+                self.released_s + dt
+            } else {
+                0.0
+            };
+            if self.released_s < g.settle_s && self.now < self.until {
+                // A leg carrying more than its share draws its tip up, one carrying less
+                // pushes down; the sum of the motions is zero, so the height stays.
+                return std::array::from_fn(|i| {
+                    let vz = (g.level_gain_m_s_per_n * (loads[i] - mean))
+                        .clamp(-g.level_speed_m_s, g.level_speed_m_s);
+                    proto::LegCommand::TipVelocity {
+                        velocity_world_m_s: [0.0, 0.0, vz],
+                    }
+                });
+            }
+            self.targets = [None; 4];
+            self.stage = 4;
+            self.push_event(format!(
+                "loads {:.1} {:.1} {:.1} {:.1} N",
+                loads[0], loads[1], loads[2], loads[3]
+            ));
+        }
+        self.drive_on();
+        std::array::from_fn(|_| proto::LegCommand::Brake)
     }
 
     fn drive_on(&mut self) {
@@ -740,6 +1237,23 @@ impl GaitPlanner {
             self.enter(Phase::Driving, "all four legs on the step; drive on");
         } else {
             let name = leg.map_or("a leg".to_string(), |l| l.to_string());
+            // A leg that may climb next and pressed the face when the robot last stopped is
+            // still there: driving would only push the robot round it (yaw) and lean the leg.
+            let waiting = LegId::ALL
+                .into_iter()
+                .find(|l| self.may_detect(*l) && self.face_x[l.index()].is_some());
+            if let Some(next) = waiting {
+                let fx = self.face_fx[next.index()];
+                self.lifted = Some(next);
+                self.face_x = [None; 4];
+                self.enter(
+                    Phase::StepDetected,
+                    format!(
+                        "F_x = {fx:.1} N on {next} (at the face since the last stop; {name} climbed, {n} of 4); wheels stop"
+                    ),
+                );
+                return;
+            }
             self.enter(
                 Phase::Driving,
                 format!("{name} climbed ({n} of 4); drive on"),

@@ -163,28 +163,33 @@ pub fn plan_support(
         lifted,
         bounds_mode,
         angles,
-        &[f64::INFINITY; 4],
+        &[(f64::NEG_INFINITY, f64::INFINITY); 4],
     )
 }
 
-/// [`plan_support`] with a forward limit on each leg's x in {P}: a support leg whose wheel is
-/// pressed against the step face (it senses it too) must not be relocated into it.
+/// [`plan_support`] with limits `(min, max)` on each leg's x in {P}: a support leg whose wheel
+/// is pressed against the step face must not be relocated into it, and one standing on the step
+/// must not roll back off its edge. Where a limit excludes the leg's current x, it stays.
 pub fn plan_support_with(
     config: &Config,
     model: &RobotModel,
     lifted: LegId,
     bounds_mode: BoundsMode,
     angles: &[JointAngles; 4],
-    max_x_m: &[f64; 4],
+    x_limits_m: &[(f64, f64); 4],
 ) -> Result<SupportPlan, SupportError> {
     let margin = config.planner.knee_margin_deg.to_radians();
     let ankles: [Point3<f64>; 4] =
         std::array::from_fn(|i| model.legs[i].ankle_in_platform(&angles[i]));
     let contacts: [Point2<f64>; 4] = ankles.map(|a| Point2::new(a.x, a.y));
     let mut bounds = x_bounds(model, bounds_mode, &ankles, margin)?;
-    for (b, cap) in bounds.iter_mut().zip(max_x_m) {
-        b.1 = b.1.min(*cap);
-        b.0 = b.0.min(b.1);
+    for ((b, (lo, hi)), a) in bounds.iter_mut().zip(x_limits_m).zip(&ankles) {
+        b.1 = b.1.min(hi.max(a.x));
+        b.0 = b.0.max(lo.min(a.x));
+        if b.0 > b.1 {
+            let x = a.x.clamp(b.1, b.0);
+            *b = (x, x);
+        }
     }
     let mut problem = RedistributionProblem::equal_loads(lifted, contacts, bounds);
 

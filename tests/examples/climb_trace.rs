@@ -1,0 +1,194 @@
+//! Diagnostic: the direct loop on a step, printing every phase change with the ground truth
+//! (chassis pose and yaw, wheel contacts) beside what the planner saw.
+//!
+//! `cargo run --release -p hwlv-tests --example climb_trace -- HEIGHT [SECONDS] [STEP_X]`
+#![allow(clippy::unwrap_used)]
+
+use hwlv_services::leg_control::LegControl;
+use hwlv_services::metrics::ClimbObserver;
+use hwlv_services::planner::GaitPlanner;
+use hwlv_services::sensing::Sensing;
+use hwlv_sim::{Config, LegId, Plant, Terrain};
+
+fn yaw_deg(q: [f64; 4]) -> f64 {
+    let [x, y, z, w] = q;
+    (2.0 * (w * z + x * y))
+        .atan2(1.0 - 2.0 * (y * y + z * z))
+        .to_degrees()
+}
+
+fn main() {
+    let args: Vec<f64> = std::env::args()
+        .skip(1)
+        .map(|a| a.parse().unwrap())
+        .collect();
+    let height = args.first().copied().unwrap_or(0.08);
+    let seconds = args.get(1).copied().unwrap_or(200.0);
+    let step_x = args.get(2).copied().unwrap_or(0.5);
+    // HWLV_CONFIG=FILE replaces the embedded default.
+    let c = match std::env::var_os("HWLV_CONFIG") {
+        Some(f) => Config::from_file(std::path::Path::new(&f)).unwrap(),
+        None => Config::default(),
+    };
+    let mut plant = Plant::new(
+        &c,
+        &Terrain::with_step(c.terrain.ground_size_m, step_x, height, 2.0),
+    )
+    .unwrap();
+    let mut sensing = Sensing::new(&c);
+    let mut planner = GaitPlanner::new(&c).unwrap();
+    let mut control = LegControl::new(&c);
+    let dt = plant.time_step_s();
+    let mut seen = 0;
+    let mut last_contacts = 0;
+    let mut observer = ClimbObserver::new(plant.model().total_weight_n());
+    let trace_from: Option<f64> = std::env::var("HWLV_TRACE_FROM")
+        .ok()
+        .map(|v| v.parse().unwrap());
+    let mut min_mos = f64::INFINITY;
+    for _ in 0..(seconds / dt) as u64 {
+        let s = sensing.step(&plant.sensors());
+        let (cmds, status) = planner.step(&s);
+        let t = control.step(&s, &cmds, dt);
+        plant.set_targets(&t.legs);
+        plant.step();
+        let truth = plant.truth();
+        observer.observe(status.phase, status.lifted_leg, &truth);
+        if truth.terrain_contacts != last_contacts {
+            println!(
+                "  !! {:.3} {:?} {:?}: {} terrain contacts by a body other than a wheel {:?}",
+                s.header.sim_time_ns as f64 * 1e-9,
+                status.phase,
+                status.lifted_leg,
+                truth.terrain_contacts,
+                plant.terrain_contact_parts()
+            );
+            last_contacts = truth.terrain_contacts;
+        }
+        let _ = &mut min_mos;
+        let now = s.header.sim_time_ns as f64 * 1e-9;
+        if trace_from.is_some_and(|t0| now >= t0) && s.header.seq.is_multiple_of(50) {
+            let p = truth.chassis.position_m;
+            let legs: Vec<String> = LegId::ALL
+                .iter()
+                .map(|l| {
+                    let i = l.index();
+                    let c = truth.legs[i].contact.as_ref();
+                    format!(
+                        "{l} a({:.3},{:.3}) F({:.1},{:.1}) c{}",
+                        s.legs[i].ankle_platform_m[0],
+                        s.legs[i].ankle_platform_m[2],
+                        s.legs[i].force_world_n[0],
+                        s.legs[i].force_world_n[2],
+                        c.map_or("air".into(), |c| format!(
+                            "({:.3},{:.3} f{:.1},{:.1})",
+                            c.point_m[0], c.point_m[2], c.force_n[0], c.force_n[2]
+                        ))
+                    )
+                })
+                .collect();
+            println!(
+                "  t {now:.2} {:?} ch({:.3},{:.3},{:.3}) {}",
+                planner.phase(),
+                p[0],
+                p[1],
+                p[2],
+                legs.join(" | ")
+            );
+        }
+        while seen < planner.events().len() {
+            let e = &planner.events()[seen];
+            seen += 1;
+            let m = observer.metrics();
+            if m.three_leg_ticks > 0 {
+                println!(
+                    "          (previous phase on three legs: min MoS {:?}, max imbalance {:?})",
+                    m.min_mos_m, m.max_load_imbalance
+                );
+            }
+            observer = ClimbObserver::new(plant.model().total_weight_n());
+            let p = truth.chassis.position_m;
+            let contacts: Vec<String> = LegId::ALL
+                .iter()
+                .map(|l| match &truth.legs[l.index()].contact {
+                    Some(c) => format!(
+                        "{l}:({:.3},{:.3},{:.3}) Fz{:.1}",
+                        c.point_m[0], c.point_m[1], c.point_m[2], c.force_n[2]
+                    ),
+                    None => format!("{l}:air"),
+                })
+                .collect();
+            println!(
+                "{:7.3} {:>5} {:?} | {} | chassis ({:.3},{:.3},{:.3}) yaw {:+.2}° pitch {:+.2}° | {}",
+                e.t_s,
+                e.leg.map_or("-".into(), |l| l.to_string()),
+                e.phase,
+                e.note,
+                p[0],
+                p[1],
+                p[2],
+                yaw_deg(truth.chassis.orientation_xyzw),
+                s.pitch_rad.to_degrees(),
+                contacts.join(" ")
+            );
+            let fs: Vec<String> = s
+                .legs
+                .iter()
+                .map(|l| format!("({:.1},{:.1})", l.force_world_n[0], l.force_world_n[2]))
+                .collect();
+            println!("          sensed F (x,z) {}", fs.join(" "));
+            let ap: Vec<String> = s
+                .legs
+                .iter()
+                .map(|l| {
+                    let a = l.ankle_platform_m;
+                    format!("({:.3},{:.3},{:.3})", a[0], a[1], a[2])
+                })
+                .collect();
+            println!("          ankles in P {}", ap.join(" "));
+            let com = truth.centre_of_mass_m;
+            let ch = truth.chassis.position_m;
+            println!(
+                "          CoM - chassis ({:.3},{:.3}); target CoP {:?}; measured CoP {:?}",
+                com[0] - ch[0],
+                com[1] - ch[1],
+                status.target_cop_m,
+                status.measured_cop_m
+            );
+            let est = planner.tread_estimates_m(&s);
+            let real: Vec<String> = LegId::ALL
+                .iter()
+                .map(|l| {
+                    format!(
+                        "{l} est {:?} true {:.3}",
+                        est[l.index()].map(|e| (e * 1000.0).round() / 1000.0),
+                        plant.wheel_centre(*l).x - step_x
+                    )
+                })
+                .collect();
+            println!("          tread {}", real.join(", "));
+            if let Some(free) = status.lifted_leg {
+                let pts: Vec<[f64; 3]> = LegId::ALL
+                    .iter()
+                    .filter(|l| **l != free)
+                    .filter_map(|l| truth.legs[l.index()].contact.as_ref().map(|c| c.point_m))
+                    .collect();
+                if pts.len() == 3 {
+                    let cx = pts.iter().map(|p| p[0]).sum::<f64>() / 3.0;
+                    let cy = pts.iter().map(|p| p[1]).sum::<f64>() / 3.0;
+                    let ccop = s.cop_m.map(|c| [c[0] + ch[0], c[1] + ch[1]]);
+                    println!(
+                        "          truth CoM - centroid of the three ({:+.4},{:+.4}); sensed CoP - truth CoM {:?}",
+                        com[0] - cx,
+                        com[1] - cy,
+                        ccop.map(|c| [c[0] - com[0], c[1] - com[1]])
+                    );
+                }
+            }
+        }
+        if planner.finished() {
+            break;
+        }
+    }
+    println!("failure: {:?}", planner.failure());
+}
