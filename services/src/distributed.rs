@@ -1,5 +1,6 @@
-//! The services over zenoh, in lockstep: plant, sensing, gait planner and leg control, each its
-//! own task with its own zenoh session, talking only through the keys of `protocol`.
+//! The services over zenoh, in lockstep: plant, sensing, gait planner, leg control and logger,
+//! each its own task with its own zenoh session, talking only through the keys of `protocol`.
+//! The same `start_*` functions run one service in its own process (`hwlv service`).
 //!
 //! The plant owns sim time. Each tick it publishes its readings and waits (bounded) for the
 //! joint targets computed from them; past the bound it reuses the last targets and counts a
@@ -7,7 +8,6 @@
 //! control answers a state and the commands computed from it with joint targets. Every receiver
 //! drops stale and duplicate messages by sequence number.
 
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Context};
@@ -138,14 +138,24 @@ async fn publisher(
 /// Waits (at most 10 s) until some subscriber matches `p`, so that nothing published at the start
 /// is lost while declarations propagate.
 async fn wait_matched(p: &zenoh::pubsub::Publisher<'_>) {
-    let deadline = Instant::now() + Duration::from_secs(10);
+    wait_matched_for(p, Duration::from_secs(10)).await;
+}
+
+/// [`wait_matched`] with a bound; `true` when matched.
+async fn wait_matched_for(p: &zenoh::pubsub::Publisher<'_>, bound: Duration) -> bool {
+    let deadline = Instant::now() + bound;
     while Instant::now() < deadline {
         if p.matching_status().await.is_ok_and(|m| m.matching()) {
-            return;
+            return true;
         }
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
+    false
 }
+
+/// How long the plant waits at its start for a recorder of its ground truth (the logger), so
+/// that the recording has every tick; it starts without one after that.
+pub const RECORDER_WAIT: Duration = Duration::from_secs(3);
 
 async fn put(p: &zenoh::pubsub::Publisher<'_>, msg: &proto::Message) -> anyhow::Result<()> {
     p.put(proto::encode(msg))
@@ -198,140 +208,261 @@ async fn spawn_responder(
     }))
 }
 
-/// Runs the four services over zenoh in one process until the planner finishes or `seconds` of
-/// sim time pass. `max_wait` bounds the plant's wait for each tick's targets.
-pub async fn run_lockstep(
+/// Sensing: readings in, state out.
+pub async fn start_sensing(
+    session: &zenoh::Session,
+    config: &Config,
+    robot: &proto::RobotId,
+    stop: watch::Receiver<bool>,
+) -> anyhow::Result<tokio::task::JoinHandle<()>> {
+    let mut core = Sensing::new(config);
+    spawn_responder(
+        session,
+        proto::Stream::PlantSensors.key(robot),
+        vec![proto::Stream::SensingState.key(robot)],
+        robot.clone(),
+        stop,
+        move |m| match m {
+            proto::Message::SensorReadings(r) => {
+                vec![(0, proto::Message::SensingState(core.step(&r)))]
+            }
+            _ => Vec::new(),
+        },
+    )
+    .await
+}
+
+/// The planner publishes its status on every change of phase, lifted leg or climbed count, with
+/// every event, and otherwise every `STATUS_EVERY` steps (50 Hz at the 1 kHz plant rate).
+const STATUS_EVERY: u64 = 20;
+
+/// Gait planner: states in, commands (every state) and status (on change, 50 Hz) out.
+pub async fn start_planner(
+    session: &zenoh::Session,
+    config: &Config,
+    robot: &proto::RobotId,
+    stop: watch::Receiver<bool>,
+) -> anyhow::Result<tokio::task::JoinHandle<()>> {
+    let mut core = GaitPlanner::new(config)?;
+    let mut last: Option<(proto::Phase, Option<hwlv_sim::LegId>, u8)> = None;
+    spawn_responder(
+        session,
+        proto::Stream::SensingState.key(robot),
+        vec![
+            proto::Stream::LegCommands.key(robot),
+            proto::Stream::PlannerStatus.key(robot),
+        ],
+        robot.clone(),
+        stop,
+        move |m| match m {
+            proto::Message::SensingState(s) => {
+                let (cmds, status) = core.step(&s);
+                let now = (status.phase, status.lifted_leg, status.legs_climbed);
+                let send = status.event.is_some()
+                    || last != Some(now)
+                    || status.header.seq % STATUS_EVERY == 0;
+                last = Some(now);
+                let mut out = vec![(0, proto::Message::LegCommands(cmds))];
+                if send {
+                    out.push((1, proto::Message::PlannerStatus(status)));
+                }
+                out
+            }
+            _ => Vec::new(),
+        },
+    )
+    .await
+}
+
+/// Leg control: a state and the commands computed from it in, joint targets out.
+pub async fn start_leg_control(
+    session: &zenoh::Session,
+    config: &Config,
+    robot: &proto::RobotId,
+    mut stop: watch::Receiver<bool>,
+) -> anyhow::Result<tokio::task::JoinHandle<()>> {
+    let (sub_s, mut rx_s) = subscribe(session, proto::Stream::SensingState.key(robot)).await?;
+    let (sub_c, mut rx_c) = subscribe(session, proto::Stream::LegCommands.key(robot)).await?;
+    let out = publisher(session, proto::Stream::JointTargets.key(robot)).await?;
+    let mut core = LegControl::new(config);
+    let robot = robot.clone();
+    let dt = config.sim.time_step_s;
+    Ok(tokio::spawn(async move {
+        let (_a, _b) = (sub_s, sub_c);
+        wait_matched(&out).await;
+        let (mut fs, mut fc) = (proto::SeqFilter::new(), proto::SeqFilter::new());
+        let mut states: std::collections::BTreeMap<u64, proto::SensingState> = Default::default();
+        let mut commands: std::collections::BTreeMap<u64, proto::LegCommands> = Default::default();
+        loop {
+            tokio::select! {
+                _ = stop.changed() => break,
+                Some(bytes) = rx_s.recv() => {
+                    if let Some(proto::Message::SensingState(s)) = decode_for(&robot, &bytes) {
+                        if fs.accept(&s.header).is_accepted() { states.insert(s.header.seq, s); }
+                    }
+                }
+                Some(bytes) = rx_c.recv() => {
+                    if let Some(proto::Message::LegCommands(c)) = decode_for(&robot, &bytes) {
+                        if fc.accept(&c.header).is_accepted() { commands.insert(c.source_seq, c); }
+                    }
+                }
+            }
+            // Answer every state whose commands have arrived, oldest first.
+            while let Some((&seq, _)) = commands.iter().next() {
+                let Some(state) = states.remove(&seq) else {
+                    break;
+                };
+                let Some(cmds) = commands.remove(&seq) else {
+                    break;
+                };
+                let targets = core.step(&state, &cmds, dt);
+                if put(&out, &proto::Message::JointTargets(targets))
+                    .await
+                    .is_err()
+                {
+                    return;
+                }
+                states.retain(|s, _| *s > seq);
+            }
+        }
+    }))
+}
+
+/// What the logger placeholder received, per stream: messages decoded for this robot, and
+/// payloads it refused (not a frame of this protocol version, or for another robot).
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct LoggerCounts {
+    pub received: std::collections::BTreeMap<String, u64>,
+    pub refused: u64,
+}
+
+impl LoggerCounts {
+    /// Messages received on one stream.
+    pub fn of(&self, stream: proto::Stream) -> u64 {
+        self.received.get(stream.suffix()).copied().unwrap_or(0)
+    }
+}
+
+/// Logger (a placeholder until step 4 makes it a recorder): subscribes to everything of the
+/// robot and counts what it receives, per stream. The task returns the counts when stopped.
+pub async fn start_logger(
+    session: &zenoh::Session,
+    robot: &proto::RobotId,
+    mut stop: watch::Receiver<bool>,
+) -> anyhow::Result<tokio::task::JoinHandle<LoggerCounts>> {
+    let (tx, mut rx) = mpsc::unbounded_channel::<(String, Vec<u8>)>();
+    let key = proto::all_key(robot);
+    let sub = session
+        .declare_subscriber(key.clone())
+        .callback(move |sample| {
+            let _ = tx.send((
+                sample.key_expr().as_str().to_string(),
+                sample.payload().to_bytes().into_owned(),
+            ));
+        })
+        .await
+        .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
+    let robot = robot.clone();
+    Ok(tokio::spawn(async move {
+        let _sub = sub;
+        let mut counts = LoggerCounts::default();
+        let count = |key: &str, bytes: &[u8], counts: &mut LoggerCounts| {
+            let stream = proto::Stream::ALL
+                .into_iter()
+                .find(|s| key.ends_with(s.suffix()));
+            match (stream, decode_for(&robot, bytes)) {
+                (Some(s), Some(_)) => {
+                    *counts.received.entry(s.suffix().to_string()).or_default() += 1
+                }
+                // Liveliness and other keys of the robot are not messages of the protocol.
+                (None, _) => {}
+                (Some(_), None) => counts.refused += 1,
+            }
+        };
+        loop {
+            tokio::select! {
+                _ = stop.changed() => break,
+                Some((key, bytes)) = rx.recv() => count(&key, &bytes, &mut counts),
+            }
+        }
+        // What arrived before the stop is counted too.
+        while let Ok((key, bytes)) = rx.try_recv() {
+            count(&key, &bytes, &mut counts);
+        }
+        counts
+    }))
+}
+
+/// Waits until `deadline` for the joint targets computed from `readings`; past it the last
+/// targets stay and the tick counts as missed.
+async fn wait_for_targets(
+    rx: &mut mpsc::UnboundedReceiver<Vec<u8>>,
+    robot: &proto::RobotId,
+    filter: &mut proto::SeqFilter,
+    readings: &proto::SensorReadings,
+    last: &mut [proto::LegJointTarget; 4],
+    deadline: tokio::time::Instant,
+    missed: &mut u64,
+) -> anyhow::Result<()> {
+    loop {
+        match tokio::time::timeout_at(deadline, rx.recv()).await {
+            Ok(Some(bytes)) => {
+                let Some(proto::Message::JointTargets(t)) = decode_for(robot, &bytes) else {
+                    continue;
+                };
+                if !filter.accept(&t.header).is_accepted() {
+                    continue;
+                }
+                if t.header.sim_time_ns == readings.header.sim_time_ns {
+                    *last = t.legs;
+                    return Ok(());
+                }
+            }
+            Ok(None) => return Err(anyhow!("the joint-target subscription closed")),
+            Err(_) => {
+                *missed += 1;
+                return Ok(());
+            }
+        }
+    }
+}
+
+/// Who sets the pace of the plant.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Clock {
+    /// Each tick waits for the joint targets computed from its readings, at most `max_wait`;
+    /// past that the last targets are reused and the tick counts as missed. Deterministic.
+    Lockstep { max_wait: Duration },
+    /// The plant steps at wall-clock pace and uses the newest targets it has; a tick whose
+    /// targets were not computed from the previous tick's readings counts as missed.
+    Realtime,
+}
+
+/// The plant service: steps, publishes readings and truth, applies the joint targets, at the
+/// pace of `clock`, until the planner reports the end or `seconds` of sim time pass.
+pub async fn run_plant(
+    session: &zenoh::Session,
     config: &Config,
     terrain: &Terrain,
     seconds: f64,
-    max_wait: Duration,
+    clock: Clock,
 ) -> anyhow::Result<RunReport> {
     let robot = proto::RobotId::new(config.robot.id.clone())?;
     let key = |s: proto::Stream| s.key(&robot);
-    let mut sessions = Vec::with_capacity(4);
-    for c in loopback_mesh(4)? {
-        sessions.push(
-            zenoh::open(c)
-                .await
-                .map_err(|e| anyhow!("opening a zenoh session: {e}"))?,
-        );
-    }
-    let [plant_session, sensing_session, planner_session, control_session]: [zenoh::Session; 4] =
-        sessions.try_into().map_err(|_| anyhow!("four sessions"))?;
-    let (stop_tx, stop_rx) = watch::channel(false);
-
-    // Sensing: readings in, state out.
-    let sensing_task = {
-        let mut core = Sensing::new(config);
-        spawn_responder(
-            &sensing_session,
-            key(proto::Stream::PlantSensors),
-            vec![key(proto::Stream::SensingState)],
-            robot.clone(),
-            stop_rx.clone(),
-            move |m| match m {
-                proto::Message::SensorReadings(r) => {
-                    vec![(0, proto::Message::SensingState(core.step(&r)))]
-                }
-                _ => Vec::new(),
-            },
-        )
-        .await?
-    };
-
-    // Planner: states in, commands and status out.
-    let planner_task = {
-        let mut core = GaitPlanner::new(config)?;
-        spawn_responder(
-            &planner_session,
-            key(proto::Stream::SensingState),
-            vec![
-                key(proto::Stream::LegCommands),
-                key(proto::Stream::PlannerStatus),
-            ],
-            robot.clone(),
-            stop_rx.clone(),
-            move |m| match m {
-                proto::Message::SensingState(s) => {
-                    let (cmds, status) = core.step(&s);
-                    vec![
-                        (0, proto::Message::LegCommands(cmds)),
-                        (1, proto::Message::PlannerStatus(status)),
-                    ]
-                }
-                _ => Vec::new(),
-            },
-        )
-        .await?
-    };
-
-    // Leg control: a state and the commands computed from it in, joint targets out.
-    let control_task = {
-        let (sub_s, mut rx_s) =
-            subscribe(&control_session, key(proto::Stream::SensingState)).await?;
-        let (sub_c, mut rx_c) =
-            subscribe(&control_session, key(proto::Stream::LegCommands)).await?;
-        let out = publisher(&control_session, key(proto::Stream::JointTargets)).await?;
-        let mut core = LegControl::new(config);
-        let robot = robot.clone();
-        let dt = config.sim.time_step_s;
-        let mut stop = stop_rx.clone();
-        tokio::spawn(async move {
-            let (_a, _b) = (sub_s, sub_c);
-            wait_matched(&out).await;
-            let (mut fs, mut fc) = (proto::SeqFilter::new(), proto::SeqFilter::new());
-            let mut states: std::collections::BTreeMap<u64, proto::SensingState> =
-                Default::default();
-            let mut commands: std::collections::BTreeMap<u64, proto::LegCommands> =
-                Default::default();
-            loop {
-                tokio::select! {
-                    _ = stop.changed() => break,
-                    Some(bytes) = rx_s.recv() => {
-                        if let Some(proto::Message::SensingState(s)) = decode_for(&robot, &bytes) {
-                            if fs.accept(&s.header).is_accepted() { states.insert(s.header.seq, s); }
-                        }
-                    }
-                    Some(bytes) = rx_c.recv() => {
-                        if let Some(proto::Message::LegCommands(c)) = decode_for(&robot, &bytes) {
-                            if fc.accept(&c.header).is_accepted() { commands.insert(c.source_seq, c); }
-                        }
-                    }
-                }
-                // Answer every state whose commands have arrived, oldest first.
-                while let Some((&seq, _)) = commands.iter().next() {
-                    let Some(state) = states.remove(&seq) else {
-                        break;
-                    };
-                    let Some(cmds) = commands.remove(&seq) else {
-                        break;
-                    };
-                    let targets = core.step(&state, &cmds, dt);
-                    if put(&out, &proto::Message::JointTargets(targets))
-                        .await
-                        .is_err()
-                    {
-                        return;
-                    }
-                    states.retain(|s, _| *s > seq);
-                }
-            }
-        })
-    };
-
-    // Plant: the clock.
-    let (sub_t, mut rx_t) = subscribe(&plant_session, key(proto::Stream::JointTargets)).await?;
-    let (sub_st, mut rx_st) = subscribe(&plant_session, key(proto::Stream::PlannerStatus)).await?;
-    let sensors_out = publisher(&plant_session, key(proto::Stream::PlantSensors)).await?;
-    let truth_out = publisher(&plant_session, key(proto::Stream::PlantTruth)).await?;
+    let (sub_t, mut rx_t) = subscribe(session, key(proto::Stream::JointTargets)).await?;
+    let (sub_st, mut rx_st) = subscribe(session, key(proto::Stream::PlannerStatus)).await?;
+    let sensors_out = publisher(session, key(proto::Stream::PlantSensors)).await?;
+    let truth_out = publisher(session, key(proto::Stream::PlantTruth)).await?;
     let mut plant = Plant::new(config, terrain)?;
     let mut filter = proto::SeqFilter::new();
     let mut report = RunReport::new();
     let mut observer = ClimbObserver::new(plant.model().total_weight_n());
     let mut lifted = None;
     let mut readings = plant.sensors();
-    // Start-up: until the chain answers the first reading (subscriptions propagate), republish it.
-    let started = Arc::new(Instant::now());
+    wait_matched_for(&truth_out, RECORDER_WAIT).await;
+    // Start-up: until the chain answers the first reading (subscriptions propagate, the other
+    // services may start later), republish it.
+    let started = Instant::now();
     let first = loop {
         put(
             &sensors_out,
@@ -347,9 +478,10 @@ pub async fn run_lockstep(
                 }
             }
             Ok(None) => return Err(anyhow!("the joint-target subscription closed")),
-            Err(_) if started.elapsed() > Duration::from_secs(10) => {
+            Err(_) if started.elapsed() > Duration::from_secs(30) => {
                 return Err(anyhow!(
-                    "no service answered the plant's first reading within 10 s"
+                    "no leg control answered the plant's first reading within 30 s \
+                     (are sensing, planner and leg control running and connected?)"
                 ))
             }
             Err(_) => {}
@@ -358,12 +490,33 @@ pub async fn run_lockstep(
     filter.accept(&first.header);
     let mut last = first.legs;
     let wall = Instant::now();
-    let steps = (seconds / config.sim.time_step_s).round() as u64;
+    let dt = config.sim.time_step_s;
+    let steps = (seconds / dt).round() as u64;
+    let mut pace = tokio::time::interval(Duration::from_secs_f64(dt));
+    pace.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
+    let mut previous_reading_ns = readings.header.sim_time_ns;
+    let mut newest_source_ns = first.header.sim_time_ns;
     for _ in 0..steps {
+        if clock == Clock::Realtime {
+            pace.tick().await;
+            // The newest targets that have arrived.
+            while let Ok(bytes) = rx_t.try_recv() {
+                if let Some(proto::Message::JointTargets(t)) = decode_for(&robot, &bytes) {
+                    if filter.accept(&t.header).is_accepted() {
+                        newest_source_ns = t.header.sim_time_ns;
+                        last = t.legs;
+                    }
+                }
+            }
+            if newest_source_ns != previous_reading_ns {
+                report.missed_ticks += 1;
+            }
+        }
         plant.set_targets(&last);
         plant.step();
         report.ticks += 1;
         readings = plant.sensors();
+        previous_reading_ns = readings.header.sim_time_ns;
         put(
             &sensors_out,
             &proto::Message::SensorReadings(readings.clone()),
@@ -371,28 +524,19 @@ pub async fn run_lockstep(
         .await?;
         let truth = plant.truth();
         put(&truth_out, &proto::Message::GroundTruth(truth.clone())).await?;
-        // Wait for this tick's targets.
-        let deadline = tokio::time::Instant::now() + max_wait;
-        loop {
-            match tokio::time::timeout_at(deadline, rx_t.recv()).await {
-                Ok(Some(bytes)) => {
-                    let Some(proto::Message::JointTargets(t)) = decode_for(&robot, &bytes) else {
-                        continue;
-                    };
-                    if !filter.accept(&t.header).is_accepted() {
-                        continue;
-                    }
-                    if t.header.sim_time_ns == readings.header.sim_time_ns {
-                        last = t.legs;
-                        break;
-                    }
-                }
-                Ok(None) => return Err(anyhow!("the joint-target subscription closed")),
-                Err(_) => {
-                    report.missed_ticks += 1;
-                    break;
-                }
-            }
+        // Lockstep: wait for this tick's targets.
+        if let Clock::Lockstep { max_wait } = clock {
+            let deadline = tokio::time::Instant::now() + max_wait;
+            wait_for_targets(
+                &mut rx_t,
+                &robot,
+                &mut filter,
+                &readings,
+                &mut last,
+                deadline,
+                &mut report.missed_ticks,
+            )
+            .await?;
         }
         // Planner status: phases, and the end of the run.
         while let Ok(bytes) = rx_st.try_recv() {
@@ -412,23 +556,55 @@ pub async fn run_lockstep(
     report.wall_time_s = wall.elapsed().as_secs_f64();
     report.sim_time_s = plant.sim_time_ns() as f64 * 1e-9;
     report.metrics = observer.metrics();
+    drop((sub_t, sub_st));
+    Ok(report)
+}
+
+/// Runs the five services over zenoh in one process, each with its own session (peer to peer
+/// on loopback), until the planner finishes or `seconds` of sim time pass, at the pace of
+/// `clock`. Returns the run and what the logger counted.
+pub async fn run_in_process(
+    config: &Config,
+    terrain: &Terrain,
+    seconds: f64,
+    clock: Clock,
+) -> anyhow::Result<(RunReport, LoggerCounts)> {
+    let robot = proto::RobotId::new(config.robot.id.clone())?;
+    let mut sessions = Vec::with_capacity(5);
+    for c in loopback_mesh(5)? {
+        sessions.push(
+            zenoh::open(c)
+                .await
+                .map_err(|e| anyhow!("opening a zenoh session: {e}"))?,
+        );
+    }
+    let [plant_s, sensing_s, planner_s, control_s, logger_s]: [zenoh::Session; 5] =
+        sessions.try_into().map_err(|_| anyhow!("five sessions"))?;
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let logger = start_logger(&logger_s, &robot, stop_rx.clone()).await?;
+    let tasks = [
+        start_sensing(&sensing_s, config, &robot, stop_rx.clone()).await?,
+        start_planner(&planner_s, config, &robot, stop_rx.clone()).await?,
+        start_leg_control(&control_s, config, &robot, stop_rx.clone()).await?,
+    ];
+    let report = run_plant(&plant_s, config, terrain, seconds, clock).await;
+    // Let the last messages reach the logger, then stop everything.
+    tokio::time::sleep(Duration::from_millis(100)).await;
     let _ = stop_tx.send(true);
-    for t in [sensing_task, planner_task, control_task] {
+    for t in tasks {
         let _ = tokio::time::timeout(Duration::from_secs(2), t).await;
     }
-    drop((sub_t, sub_st));
-    for s in [
-        plant_session,
-        sensing_session,
-        planner_session,
-        control_session,
-    ] {
+    let counts = tokio::time::timeout(Duration::from_secs(2), logger)
+        .await
+        .map_err(|_| anyhow!("the logger did not stop"))?
+        .map_err(|e| anyhow!("the logger task: {e}"))?;
+    for s in [plant_s, sensing_s, planner_s, control_s, logger_s] {
         s.close()
             .await
             .map_err(|e| anyhow!("closing a session: {e}"))
             .context("shutdown")?;
     }
-    Ok(report)
+    Ok((report?, counts))
 }
 
 /// A direct run: the report, and the plant and planner as they ended (for tests).

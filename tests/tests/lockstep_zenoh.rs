@@ -4,7 +4,7 @@
 
 use std::time::Duration;
 
-use hwlv_services::distributed::{run_direct, run_lockstep};
+use hwlv_services::distributed::{run_direct, run_in_process, Clock};
 use hwlv_sim::{Config, Terrain};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -17,11 +17,36 @@ async fn distributed_lockstep_matches_the_direct_loop() {
     let direct_wall = t0.elapsed().as_secs_f64();
     let report = tokio::time::timeout(
         Duration::from_secs(240),
-        run_lockstep(&c, &terrain, seconds, Duration::from_millis(500)),
+        run_in_process(
+            &c,
+            &terrain,
+            seconds,
+            Clock::Lockstep {
+                max_wait: Duration::from_millis(500),
+            },
+        ),
     )
     .await
     .expect("the lockstep run finished in time")
     .unwrap();
+    let (report, logged) = report;
+    // The logger placeholder received every tick's messages.
+    for stream in [
+        hwlv_protocol::Stream::PlantSensors,
+        hwlv_protocol::Stream::PlantTruth,
+        hwlv_protocol::Stream::SensingState,
+        hwlv_protocol::Stream::LegCommands,
+        hwlv_protocol::Stream::JointTargets,
+    ] {
+        assert!(
+            logged.of(stream) >= report.ticks,
+            "{stream:?}: {} of {} ticks; {logged:?}",
+            logged.of(stream),
+            report.ticks
+        );
+    }
+    assert!(logged.of(hwlv_protocol::Stream::PlannerStatus) >= report.ticks / 20);
+    assert_eq!(logged.refused, 0);
     assert_eq!(
         report.missed_ticks, 0,
         "lockstep must not miss ticks on loopback"
@@ -45,5 +70,39 @@ async fn distributed_lockstep_matches_the_direct_loop() {
         direct_wall,
         seconds / direct_wall,
         report.wall_time_s / direct_wall
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_short_realtime_run_keeps_wall_clock_pace() {
+    let c = Config::default();
+    let terrain = Terrain::with_step(c.terrain.ground_size_m, 0.5, 0.08, 2.0);
+    let seconds = 2.0;
+    let (report, logged) = tokio::time::timeout(
+        Duration::from_secs(60),
+        run_in_process(&c, &terrain, seconds, Clock::Realtime),
+    )
+    .await
+    .expect("the realtime run finished in time")
+    .unwrap();
+    assert_eq!(report.ticks, 2000);
+    // Wall-clock pace: not faster than real time, and not far behind it.
+    assert!(
+        report.wall_time_s >= 0.98 * seconds && report.wall_time_s < 1.5 * seconds,
+        "{} s of wall time for {seconds} s",
+        report.wall_time_s
+    );
+    // The robot is driving towards the step with the services in the loop.
+    assert_eq!(report.final_phase, hwlv_protocol::Phase::Driving);
+    assert!(
+        logged.of(hwlv_protocol::Stream::JointTargets) > 1000,
+        "{logged:?}"
+    );
+    eprintln!(
+        "realtime: {} ticks in {:.2} s wall, {} ticks without fresh targets ({:.1}%)",
+        report.ticks,
+        report.wall_time_s,
+        report.missed_ticks,
+        100.0 * report.missed_ticks as f64 / report.ticks as f64
     );
 }

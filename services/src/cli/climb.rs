@@ -1,6 +1,6 @@
-//! `hwlv climb [--step-height H] [--step-distance D] [--seconds S] [--json]`: the services over
-//! zenoh in one process (each its own session, peer to peer on loopback, lockstep clock), on a
-//! step whose height no service is told.
+//! `hwlv climb [--step-height H] [--step-distance D] [--seconds S] [--clock C] [--json]`: the
+//! five services over zenoh in one process (each its own session, peer to peer on loopback), on
+//! a step whose height no service is told.
 
 use std::io::Write;
 use std::time::Duration;
@@ -8,13 +8,23 @@ use std::time::Duration;
 use clap::Args;
 use serde_json::json;
 
-use hwlv_sim::Terrain;
+use hwlv_sim::{Config, Terrain};
 
 use super::{bad_input, load_config, Cli, CliError};
-use crate::distributed::run_lockstep;
+use crate::distributed::{run_in_process, Clock, LoggerCounts, RunReport};
 
 #[derive(Debug, Args)]
 pub struct ClimbArgs {
+    #[command(flatten)]
+    pub scenario: Scenario,
+    /// Print one JSON object instead of the report.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The run the plant makes: the terrain, how long, and its clock.
+#[derive(Clone, Debug, Args)]
+pub struct Scenario {
     /// Height of the step, m (0: flat ground). Default: the configured terrain's first step.
     #[arg(long, value_name = "M")]
     pub step_height: Option<f64>,
@@ -27,59 +37,114 @@ pub struct ClimbArgs {
     /// Bound on the plant's wait for each tick's joint targets, ms.
     #[arg(long, default_value_t = 500)]
     pub max_wait_ms: u64,
-    /// Print one JSON object instead of the report.
-    #[arg(long)]
-    pub json: bool,
+    /// Who sets the pace: `lockstep` (each tick waits for its joint targets; deterministic) or
+    /// `realtime` (the plant steps at wall-clock pace with the newest targets it has).
+    #[arg(long, value_enum, default_value_t = ClockArg::Lockstep)]
+    pub clock: ClockArg,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ClockArg {
+    Lockstep,
+    Realtime,
+}
+
+impl ClockArg {
+    pub fn clock(self, max_wait_ms: u64) -> Clock {
+        match self {
+            ClockArg::Lockstep => Clock::Lockstep {
+                max_wait: Duration::from_millis(max_wait_ms),
+            },
+            ClockArg::Realtime => Clock::Realtime,
+        }
+    }
+}
+
+impl Scenario {
+    /// The step height this run uses (the configured terrain's first step by default).
+    pub fn height(&self, config: &Config) -> f64 {
+        self.step_height
+            .unwrap_or_else(|| config.terrain.steps.first().map_or(0.0, |s| s.height_m))
+    }
+
+    /// Checks the arguments and builds the terrain: a step `step_distance` ahead of the front
+    /// wheels, or flat ground.
+    pub fn terrain(&self, config: &Config) -> Result<Terrain, CliError> {
+        let height = self.height(config);
+        if !(height.is_finite() && (0.0..=1.0).contains(&height)) {
+            return Err(bad_input(anyhow::anyhow!(
+                "--step-height must be in [0, 1] m, got {height}"
+            )));
+        }
+        if !(self.step_distance.is_finite() && self.step_distance > 0.0 && self.step_distance < 3.0)
+        {
+            return Err(bad_input(anyhow::anyhow!(
+                "--step-distance must be in (0, 3) m, got {}",
+                self.step_distance
+            )));
+        }
+        if !(self.seconds.is_finite() && self.seconds > 0.0 && self.seconds <= 3600.0) {
+            return Err(bad_input(anyhow::anyhow!(
+                "--seconds must be in (0, 3600], got {}",
+                self.seconds
+            )));
+        }
+        // The front wheels' leading edge starts at the nominal ankle x + r_w.
+        let model = hwlv_sim::RobotModel::from_config(config);
+        let front = model.nominal_ankles()[0].x + model.wheel_radius_m;
+        Ok(if height > 0.0 {
+            Terrain::with_step(
+                config.terrain.ground_size_m,
+                front + self.step_distance,
+                height,
+                2.0,
+            )
+        } else {
+            Terrain::flat(config.terrain.ground_size_m)
+        })
+    }
+}
+
+/// A tokio runtime for the commands that talk over zenoh.
+pub fn runtime() -> Result<tokio::runtime::Runtime, CliError> {
+    Ok(tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?)
 }
 
 pub fn run(cli: &Cli, args: &ClimbArgs, out: &mut dyn Write) -> Result<(), CliError> {
     let config = load_config(cli)?;
-    let height = args
-        .step_height
-        .unwrap_or_else(|| config.terrain.steps.first().map_or(0.0, |s| s.height_m));
-    if !(height.is_finite() && (0.0..=1.0).contains(&height)) {
-        return Err(bad_input(anyhow::anyhow!(
-            "--step-height must be in [0, 1] m, got {height}"
-        )));
-    }
-    if !(args.step_distance.is_finite() && args.step_distance > 0.0 && args.step_distance < 3.0) {
-        return Err(bad_input(anyhow::anyhow!(
-            "--step-distance must be in (0, 3) m, got {}",
-            args.step_distance
-        )));
-    }
-    if !(args.seconds.is_finite() && args.seconds > 0.0 && args.seconds <= 3600.0) {
-        return Err(bad_input(anyhow::anyhow!(
-            "--seconds must be in (0, 3600], got {}",
-            args.seconds
-        )));
-    }
-    // The front wheels' leading edge starts at the nominal ankle x + r_w.
-    let model = hwlv_sim::RobotModel::from_config(&config);
-    let front = model.nominal_ankles()[0].x + model.wheel_radius_m;
-    let terrain = if height > 0.0 {
-        Terrain::with_step(
-            config.terrain.ground_size_m,
-            front + args.step_distance,
-            height,
-            2.0,
-        )
-    } else {
-        Terrain::flat(config.terrain.ground_size_m)
-    };
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
-    let report = runtime.block_on(run_lockstep(
+    let sc = &args.scenario;
+    let terrain = sc.terrain(&config)?;
+    let (report, logged) = runtime()?.block_on(run_in_process(
         &config,
         &terrain,
-        args.seconds,
-        Duration::from_millis(args.max_wait_ms),
+        sc.seconds,
+        sc.clock.clock(sc.max_wait_ms),
     ))?;
+    print_report(
+        out,
+        &report,
+        Some(&logged),
+        sc,
+        sc.height(&config),
+        args.json,
+    )
+}
+
+/// Prints a run (one JSON object with `json`); an error with the reason when it did not succeed.
+pub fn print_report(
+    out: &mut dyn Write,
+    report: &RunReport,
+    logged: Option<&LoggerCounts>,
+    sc: &Scenario,
+    height: f64,
+    json: bool,
+) -> Result<(), CliError> {
     let reason = report.failure(height > 0.0);
     let m = &report.metrics;
-    if args.json {
+    if json {
         let phases: Vec<_> = report
             .phases
             .iter()
@@ -104,7 +169,10 @@ pub fn run(cli: &Cli, args: &ClimbArgs, out: &mut dyn Write) -> Result<(), CliEr
                 "real_time_factor": report.sim_time_s / report.wall_time_s.max(1e-9),
                 "min_mos_m": m.min_mos_m,
                 "max_load_imbalance": m.max_load_imbalance,
+                "clock": format!("{:?}", sc.clock).to_lowercase(),
+                "ticks": report.ticks,
                 "missed_ticks": report.missed_ticks,
+                "logger": logged.map(|l| json!({"received": l.received, "refused": l.refused})),
                 "phases": phases,
                 "reason": reason,
             })
@@ -125,6 +193,15 @@ pub fn run(cli: &Cli, args: &ClimbArgs, out: &mut dyn Write) -> Result<(), CliEr
             report.sim_time_s / report.wall_time_s.max(1e-9),
             report.missed_ticks
         )?;
+        if let Some(l) = logged {
+            let streams: Vec<String> = l.received.iter().map(|(k, n)| format!("{k} {n}")).collect();
+            writeln!(
+                out,
+                "The logger received: {}; refused {}.",
+                streams.join(", "),
+                l.refused
+            )?;
+        }
         writeln!(
             out,
             "Ground truth on three legs: least MoS {}, largest load deviation from W/3 {}.",

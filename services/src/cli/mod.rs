@@ -3,6 +3,7 @@
 mod climb;
 mod config_cmd;
 mod plan;
+mod service;
 pub mod sim_cmd;
 
 use std::io::Write;
@@ -32,6 +33,10 @@ pub enum Command {
     /// Climb a step with the services over zenoh in one process (lockstep clock, peer to peer on
     /// loopback). Exit status 1 with the reason when the climb does not succeed.
     Climb(climb::ClimbArgs),
+    /// Run one service as its own process with its own zenoh session (`--connect`/`--listen`
+    /// endpoints, or `--zenoh-config`): the plant runs the scenario and reports; the others run
+    /// until SIGINT or SIGTERM.
+    Service(service::ServiceArgs),
     /// Run the plant alone (servos holding the nominal posture) and report its figures.
     Sim(sim_cmd::SimArgs),
     /// Print or check configurations.
@@ -77,6 +82,7 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
         Command::Config(cmd) => config_cmd::run(cli, cmd, out),
         Command::Sim(args) => sim_cmd::run(cli, args, out),
         Command::Climb(args) => climb::run(cli, args, out),
+        Command::Service(args) => service::run(cli, args, out),
         Command::Bench(args) => crate::bench::run(&load_config(cli)?, args, out),
     }
 }

@@ -1,0 +1,174 @@
+//! `hwlv service plant|sensing|leg-control|planner|logger`: one service as its own process, with
+//! its own zenoh session. The flags every service shares come first (as zenoh's own examples
+//! share `CommonArgs`); the plant also takes the run's scenario.
+//!
+//! The plant runs the scenario and exits with its report (status 1 when the climb fails). The
+//! other services run until SIGINT or SIGTERM; the logger then prints what it counted.
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::anyhow;
+use clap::{Args, ValueEnum};
+use serde_json::json;
+
+use hwlv_protocol as proto;
+
+use super::climb::{print_report, runtime, Scenario};
+use super::{bad_input, load_config, Cli, CliError};
+use crate::distributed::{
+    run_plant, start_leg_control, start_logger, start_planner, start_sensing,
+};
+use crate::net::peer_config;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ServiceName {
+    Plant,
+    Sensing,
+    LegControl,
+    Planner,
+    Logger,
+}
+
+/// The flags every service takes.
+#[derive(Clone, Debug, Args)]
+pub struct CommonArgs {
+    /// Robot id (the `<robot>` of the keys); default: the configuration's `robot.id`.
+    #[arg(long, value_name = "ID")]
+    pub robot: Option<String>,
+    /// A zenoh configuration file (JSON5); replaces the peer defaults below.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+    /// Endpoints to connect to, e.g. `tcp/192.168.1.10:7447` (repeatable).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Endpoints to listen on, e.g. `tcp/0.0.0.0:7447` (repeatable). Default: a free port on
+    /// every interface (`tcp/0.0.0.0:0`), so that the peers that learn of this one (gossip over
+    /// the links they share) can connect to it directly.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+}
+
+#[derive(Debug, Args)]
+pub struct ServiceArgs {
+    /// Which service to run.
+    #[arg(value_enum)]
+    pub service: ServiceName,
+    #[command(flatten)]
+    pub common: CommonArgs,
+    /// The plant's run.
+    #[command(flatten)]
+    pub scenario: Scenario,
+    /// Print one JSON object at the end (the plant's report, the logger's counts).
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The zenoh configuration of one service: a file, or a peer with multicast scouting off on
+/// the given endpoints.
+fn zenoh_config(common: &CommonArgs) -> Result<zenoh::Config, CliError> {
+    match &common.zenoh_config {
+        Some(path) => zenoh::Config::from_file(path)
+            .map_err(|e| bad_input(anyhow!("zenoh configuration {}: {e}", path.display()))),
+        None => {
+            for e in common.connect.iter().chain(&common.listen) {
+                if !e.contains('/') {
+                    return Err(bad_input(anyhow!(
+                        "endpoint `{e}` has no protocol: write it like tcp/127.0.0.1:7447"
+                    )));
+                }
+            }
+            let listen = if common.listen.is_empty() {
+                vec!["tcp/0.0.0.0:0".to_string()]
+            } else {
+                common.listen.clone()
+            };
+            peer_config(&listen, &common.connect).map_err(bad_input)
+        }
+    }
+}
+
+/// Waits for SIGINT or SIGTERM.
+async fn shutdown_signal() -> anyhow::Result<()> {
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+    tokio::select! {
+        r = tokio::signal::ctrl_c() => r?,
+        _ = term.recv() => {}
+    }
+    Ok(())
+}
+
+pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), CliError> {
+    let mut config = load_config(cli)?;
+    if let Some(id) = &args.common.robot {
+        proto::RobotId::validate(id).map_err(|e| bad_input(anyhow!("--robot {id:?}: {e}")))?;
+        config.robot.id = id.clone();
+    }
+    let robot = proto::RobotId::new(config.robot.id.clone()).map_err(bad_input)?;
+    let zc = zenoh_config(&args.common)?;
+    let terrain = match args.service {
+        ServiceName::Plant => Some(args.scenario.terrain(&config)?),
+        _ => None,
+    };
+    let rt = runtime()?;
+    rt.block_on(async {
+        let session = zenoh::open(zc)
+            .await
+            .map_err(|e| anyhow!("opening the zenoh session: {e}"))?;
+        let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+        let result = match args.service {
+            ServiceName::Plant => {
+                let sc = &args.scenario;
+                let terrain = terrain.as_ref().ok_or_else(|| anyhow!("no terrain"))?;
+                let report = run_plant(
+                    &session,
+                    &config,
+                    terrain,
+                    sc.seconds,
+                    sc.clock.clock(sc.max_wait_ms),
+                )
+                .await?;
+                print_report(out, &report, None, sc, sc.height(&config), args.json)
+            }
+            ServiceName::Logger => {
+                let task = start_logger(&session, &robot, stop_rx).await?;
+                shutdown_signal().await?;
+                let _ = stop_tx.send(true);
+                let counts = task.await.map_err(|e| anyhow!("the logger task: {e}"))?;
+                if args.json {
+                    writeln!(
+                        out,
+                        "{}",
+                        json!({"received": counts.received, "refused": counts.refused})
+                    )?;
+                } else {
+                    for (k, n) in &counts.received {
+                        writeln!(out, "{k}: {n}")?;
+                    }
+                    writeln!(out, "refused: {}", counts.refused)?;
+                }
+                Ok(())
+            }
+            other => {
+                let task = match other {
+                    ServiceName::Sensing => {
+                        start_sensing(&session, &config, &robot, stop_rx).await?
+                    }
+                    ServiceName::Planner => {
+                        start_planner(&session, &config, &robot, stop_rx).await?
+                    }
+                    _ => start_leg_control(&session, &config, &robot, stop_rx).await?,
+                };
+                shutdown_signal().await?;
+                let _ = stop_tx.send(true);
+                let _ = task.await;
+                Ok(())
+            }
+        };
+        session
+            .close()
+            .await
+            .map_err(|e| anyhow!("closing the zenoh session: {e}"))?;
+        result
+    })
+}

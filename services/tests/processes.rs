@@ -1,0 +1,137 @@
+//! Each service as its own process (`hwlv service ...`), peers on loopback: the plant listens,
+//! the others connect to it and find each other by gossip. The same gait as the direct loop of
+//! the same cores, at the same ticks; the logger received every tick.
+#![allow(clippy::unwrap_used)]
+
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use hwlv_services::distributed::run_direct;
+use hwlv_sim::{Config, RobotModel, Terrain};
+
+/// Kills the child when dropped, so that a failing test leaves no process behind.
+struct Guard(Child);
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn service(args: &[&str]) -> Guard {
+    Guard(
+        Command::new(env!("CARGO_BIN_EXE_hwlv"))
+            .arg("service")
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    )
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+#[test]
+fn five_processes_run_the_gait_of_the_direct_loop() {
+    let port = free_port();
+    let plant_ep = format!("tcp/127.0.0.1:{port}");
+    let others: Vec<Guard> = ["sensing", "planner", "leg-control"]
+        .into_iter()
+        .map(|s| service(&[s, "--connect", &plant_ep, "--listen", "tcp/127.0.0.1:0"]))
+        .collect();
+    let mut logger = service(&[
+        "logger",
+        "--connect",
+        &plant_ep,
+        "--listen",
+        "tcp/127.0.0.1:0",
+        "--json",
+    ]);
+    let seconds = 6.0;
+    let t0 = Instant::now();
+    let plant = Command::new(env!("CARGO_BIN_EXE_hwlv"))
+        .args([
+            "service",
+            "plant",
+            "--listen",
+            &plant_ep,
+            "--step-height",
+            "0.08",
+            "--seconds",
+            "6",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    let wall = t0.elapsed();
+    // Not a complete climb in 6 s: the plant reports the run and exits 1.
+    assert_eq!(plant.status.code(), Some(1), "{plant:?}");
+    let report: serde_json::Value = serde_json::from_slice(&plant.stdout).unwrap();
+    assert_eq!(report["ticks"], 6000, "{report}");
+    assert_eq!(report["missed_ticks"], 0, "{report}");
+
+    // The same cores in one loop, on the same terrain.
+    let c = Config::default();
+    let model = RobotModel::from_config(&c);
+    let front = model.nominal_ankles()[0].x + model.wheel_radius_m;
+    let terrain = Terrain::with_step(c.terrain.ground_size_m, front + 0.3, 0.08, 2.0);
+    let direct = run_direct(&c, &terrain, seconds, 0.0).unwrap().report;
+    let at_ticks = |t: f64| (t * 1e3).round() as u64;
+    let expected: Vec<(u64, String)> = direct
+        .phases
+        .iter()
+        .map(|p| (at_ticks(p.t_s), p.phase.to_string()))
+        .collect();
+    let got: Vec<(u64, String)> = report["phases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            (
+                at_ticks(p["t_s"].as_f64().unwrap()),
+                p["phase"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    assert!(expected.len() >= 3, "{expected:?}");
+    assert_eq!(got, expected, "same phases at the same ticks");
+
+    // SIGINT: the logger prints what it received.
+    let pid = logger.0.id().to_string();
+    Command::new("kill").args(["-INT", &pid]).status().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while logger.0.try_wait().unwrap().is_none() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let out = std::mem::replace(&mut logger.0, Command::new("true").spawn().unwrap())
+        .wait_with_output()
+        .unwrap();
+    assert!(out.status.success(), "{out:?}");
+    let counts: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for stream in [
+        "plant/sensors",
+        "plant/truth",
+        "sensing/state",
+        "planner/leg_commands",
+        "control/joint_targets",
+    ] {
+        let n = counts["received"][stream].as_u64().unwrap_or(0);
+        assert!(n >= 6000, "{stream}: {n}; {counts}");
+    }
+    assert_eq!(counts["refused"], 0);
+    drop(others);
+    eprintln!(
+        "five processes: 6 s simulated in {:.2} s wall ({:.2}× real time, plant report {} s)",
+        wall.as_secs_f64(),
+        seconds / wall.as_secs_f64(),
+        report["wall_time_s"]
+    );
+}
