@@ -126,11 +126,15 @@ async fn publisher(
     session: &zenoh::Session,
     key: String,
 ) -> anyhow::Result<zenoh::pubsub::Publisher<'static>> {
+    // The control loop waits on every message of the loop: send at once rather than batch.
+    let express = ![proto::Stream::PlantTruth, proto::Stream::PlannerStatus]
+        .iter()
+        .any(|s| key.ends_with(s.suffix()));
     session
         .declare_publisher(key.clone())
         .congestion_control(zenoh::qos::CongestionControl::Block)
-        // Lockstep waits on every message: send at once rather than batch.
-        .express(true)
+        // Truth and status feed only the logger: zenoh may batch them.
+        .express(express)
         .await
         .map_err(|e| anyhow!("publishing on {key}: {e}"))
 }

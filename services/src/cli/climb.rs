@@ -11,12 +11,16 @@ use serde_json::json;
 use hwlv_sim::{Config, Terrain};
 
 use super::{bad_input, load_config, Cli, CliError};
-use crate::distributed::{run_in_process, Clock, LoggerCounts, RunReport};
+use crate::distributed::{run_direct, run_in_process, Clock, LoggerCounts, RunReport};
 
 #[derive(Debug, Args)]
 pub struct ClimbArgs {
     #[command(flatten)]
     pub scenario: Scenario,
+    /// Call the same cores directly in one loop, without zenoh (the baseline of the
+    /// distributed run; no logger, no missed ticks).
+    #[arg(long)]
+    pub direct: bool,
     /// Print one JSON object instead of the report.
     #[arg(long)]
     pub json: bool,
@@ -117,6 +121,10 @@ pub fn run(cli: &Cli, args: &ClimbArgs, out: &mut dyn Write) -> Result<(), CliEr
     let config = load_config(cli)?;
     let sc = &args.scenario;
     let terrain = sc.terrain(&config)?;
+    if args.direct {
+        let report = run_direct(&config, &terrain, sc.seconds, 0.0)?.report;
+        return print_report(out, &report, None, sc, sc.height(&config), args.json);
+    }
     let (report, logged) = runtime()?.block_on(run_in_process(
         &config,
         &terrain,
