@@ -180,3 +180,30 @@ fn climb_on_flat_ground_drives_on_and_reports_no_step() {
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("--step-height"), "{}", stderr(&o));
 }
+
+#[test]
+fn service_and_climb_refuse_bad_arguments_with_the_reason() {
+    let cases: [(&[&str], &str); 5] = [
+        (
+            &["service", "sensing", "--connect", "127.0.0.1:7447"],
+            "has no protocol",
+        ),
+        (&["service", "planner", "--robot", "a/b"], "--robot"),
+        (
+            &[
+                "service",
+                "logger",
+                "--zenoh-config",
+                "/nonexistent/z.json5",
+            ],
+            "/nonexistent/z.json5",
+        ),
+        (&["climb", "--clock", "sometimes"], "lockstep"),
+        (&["service", "plant", "--seconds", "0"], "--seconds"),
+    ];
+    for (args, needle) in cases {
+        let o = hwlv(args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(needle), "{args:?}: {}", stderr(&o));
+    }
+}
