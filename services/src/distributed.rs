@@ -465,9 +465,14 @@ pub async fn run_plant(
     let mut readings = plant.sensors();
     wait_matched_for(&truth_out, RECORDER_WAIT).await;
     // Start-up: until the chain answers the first reading (subscriptions propagate, the other
-    // services may start later), republish it.
+    // services may start later), republish it, each time with the next sequence number (a
+    // receiver drops a repeated one as a duplicate, and a lost first answer would never come).
+    // Every later reading's number is its tick plus the republications.
     let started = Instant::now();
+    let mut seq_offset = 0;
     let first = loop {
+        readings.header.seq = seq_offset;
+        seq_offset += 1;
         put(
             &sensors_out,
             &proto::Message::SensorReadings(readings.clone()),
@@ -520,6 +525,7 @@ pub async fn run_plant(
         plant.step();
         report.ticks += 1;
         readings = plant.sensors();
+        readings.header.seq += seq_offset;
         previous_reading_ns = readings.header.sim_time_ns;
         put(
             &sensors_out,

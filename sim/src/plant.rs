@@ -878,7 +878,7 @@ impl Plant {
                 contact: self.terrain_force_on(leg.wheel_collider),
             };
         }
-        let terrain_contacts = self.terrain_contact_parts().len() as u32;
+        let terrain_contacts = self.non_wheel_terrain_contacts().count() as u32;
         proto::GroundTruth {
             header: self.header(),
             chassis: pose_of(c.position()),
@@ -901,23 +901,10 @@ impl Plant {
             "sensor slider",
             "wheel",
         ];
-        let wheels: Vec<ColliderHandle> = self.legs.iter().map(|l| l.wheel_collider).collect();
-        let mut out = Vec::new();
-        for &t in &self.terrain_colliders {
-            for pair in self.narrow_phase.contact_pairs_with(t) {
-                let other = if pair.collider1 == t {
-                    pair.collider2
-                } else {
-                    pair.collider1
-                };
-                if wheels.contains(&other)
-                    || self.terrain_colliders.contains(&other)
-                    || !pair.has_any_active_contact()
-                {
-                    continue;
-                }
+        self.non_wheel_terrain_contacts()
+            .map(|other| {
                 let parent = self.colliders.get(other).and_then(|c| c.parent());
-                let name = parent
+                parent
                     .and_then(|b| {
                         if b == self.chassis {
                             return Some("chassis".to_string());
@@ -929,11 +916,30 @@ impl Plant {
                                 .map(|k| format!("{id}.{}", LINKS[k]))
                         })
                     })
-                    .unwrap_or_else(|| "unknown body".to_string());
-                out.push(name);
-            }
-        }
-        out
+                    .unwrap_or_else(|| "unknown body".to_string())
+            })
+            .collect()
+    }
+
+    /// The colliders other than wheels in active contact with the terrain (no allocation: this
+    /// runs every tick for the truth).
+    fn non_wheel_terrain_contacts(&self) -> impl Iterator<Item = ColliderHandle> + '_ {
+        self.terrain_colliders.iter().flat_map(move |&t| {
+            self.narrow_phase
+                .contact_pairs_with(t)
+                .filter(|pair| pair.has_any_active_contact())
+                .map(move |pair| {
+                    if pair.collider1 == t {
+                        pair.collider2
+                    } else {
+                        pair.collider1
+                    }
+                })
+                .filter(move |other| {
+                    !self.legs.iter().any(|l| l.wheel_collider == *other)
+                        && !self.terrain_colliders.contains(other)
+                })
+        })
     }
 
     /// The whole robot's centre of mass in the world (truth): chassis, every link and wheel.

@@ -79,8 +79,10 @@ pub struct GaitPlanner {
     land_y: f64,
     /// The chassis shift that re-centres the stance after a climb, in {W}.
     recentre_shift: Vector3<f64>,
-    /// When the chassis lowering for a touchdown out of reach ends.
+    /// When the chassis lowering for a touchdown out of reach ends, and the support legs' mean
+    /// ankle z in {P} when it began.
     lowering_until: Option<f64>,
+    lower_ref_z: f64,
     /// The free leg's ankle x in {P} the last time it pressed the face while climbing.
     press_x: f64,
     /// For each leg on the step, how far its wheel centre was past the edge at touchdown (from
@@ -103,6 +105,8 @@ pub struct GaitPlanner {
     done_drive_until: Option<f64>,
     /// Distance driven since the last leg climbed (or the start), by dead reckoning, m.
     driven_m: f64,
+    /// The mean wheel travel when this drive began, m.
+    drive_start_travel_m: Option<f64>,
     /// How long each leg's step flag has been up while driving, s.
     flagged_s: [f64; 4],
     seq: u64,
@@ -133,6 +137,7 @@ impl GaitPlanner {
             relaxed_at: None,
             lowest: (f64::INFINITY, 0.0),
             lowering_until: None,
+            lower_ref_z: 0.0,
             recentre_shift: Vector3::zeros(),
             land_y: 0.0,
             corrections: 0,
@@ -157,6 +162,7 @@ impl GaitPlanner {
             done_drive_until: None,
             flagged_s: [0.0; 4],
             driven_m: 0.0,
+            drive_start_travel_m: None,
             seq: 0,
         })
     }
@@ -213,7 +219,7 @@ impl GaitPlanner {
             phase,
             note: note.clone(),
         });
-        self.pending_event = Some(if note.is_empty() {
+        self.push_event(if note.is_empty() {
             phase.to_string()
         } else {
             format!("{phase}: {note}")
@@ -325,7 +331,8 @@ impl GaitPlanner {
                     if let Some(cmds) = self.relaxing(s, pressed) {
                         return cmds;
                     }
-                    if self.lift_free_leg(s).is_some() || self.pre_shift_until.is_some() {
+                    self.lift_free_leg(s);
+                    if self.pre_shift_until.is_some() {
                         return std::array::from_fn(|_| proto::LegCommand::Brake);
                     }
                     if self.phase != Phase::RelocatingSupport {
@@ -367,12 +374,10 @@ impl GaitPlanner {
                 }
             }
         });
-        // Dead reckoning of the distance driven (no sensor knows the absolute position).
-        if self.phase == Phase::Driving {
-            let step =
-                g.drive_wheel_rad_s * self.model.wheel_radius_m * self.config.sim.time_step_s;
-            self.driven_m += step.abs();
-        }
+        // The distance driven, by the wheel encoders (no sensor knows the absolute position).
+        let travel = s.legs.iter().map(|l| l.wheel_travel_m).sum::<f64>() / 4.0;
+        let start = *self.drive_start_travel_m.get_or_insert(travel);
+        self.driven_m = (travel - start).abs();
         if self.done_drive_until.is_none() && self.driven_m > g.max_drive_distance_m {
             let n = self.legs_climbed();
             self.enter(
@@ -575,9 +580,9 @@ impl GaitPlanner {
 
     /// Lifts the free leg once the CoG is inside the other three legs' support by the margin;
     /// until then (and at most twice) the chassis first moves half of its remaining planned
-    /// shift on all four wheels. Returns the commands of such a pre-shift.
-    fn lift_free_leg(&mut self, s: &proto::SensingState) -> Option<[proto::LegCommand; 4]> {
-        let leg = self.lifted?;
+    /// shift on all four wheels (`pre_shift_until` is then set).
+    fn lift_free_leg(&mut self, s: &proto::SensingState) {
+        let Some(leg) = self.lifted else { return };
         // Safe to lift: the whole robot's CoG must be inside the three-leg support.
         let angles = self.angles(s);
         let (cog, _) = self.model.centre_of_gravity(&angles);
@@ -608,12 +613,12 @@ impl GaitPlanner {
                     "CoG {mos:.3} m inside the three-leg support: the chassis moves ({:+.3}, {:+.3}) m on four wheels first",
                     step.x, step.y
                 ));
-                return None;
+                return;
             }
             self.fail(format!(
                 "{leg}: CoG only {mos:.3} m inside the support; not lifting"
             ));
-            return None;
+            return;
         }
         // Support legs hold where leg control has them (braked); only the free leg moves.
         self.targets = [None; 4];
@@ -628,7 +633,6 @@ impl GaitPlanner {
             Phase::ConfirmUnloaded,
             format!("lift {leg} clear; CoG MoS {mos:.3} m"),
         );
-        None
     }
 
     fn confirm_unloaded(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
@@ -863,6 +867,20 @@ impl GaitPlanner {
             .plan
             .as_ref()
             .map_or(self.config.planner.climb_force_x_n, |p| p.climb_force_x_n);
+        // The face is where the wheel stood when the step was detected: an approach that finds
+        // nothing within max_approach_m has lost it.
+        if !self.pressed
+            && self.now - self.phase_t0 > g.max_approach_m / g.approach_speed_m_s + g.settle_s
+        {
+            let a = Self::ankle(s, leg);
+            self.targets[leg.index()] = Some(a);
+            self.until = self.now;
+            self.fail(format!(
+                "{leg}: no face within {:.2} m ahead while approaching",
+                g.max_approach_m
+            ));
+            return self.hold_all();
+        }
         let mut cmds = self.hold_all();
         // Approach the face at the approach speed first; once the wheel presses it, climb with
         // eq. (11).
@@ -957,6 +975,9 @@ impl GaitPlanner {
             if at_reach {
                 // Out of reach above the tread: lower the chassis on the support legs (their
                 // tips rise in {P}), up to max_lower_m, until the wheel touches.
+                if self.lowering_until.is_none() {
+                    self.lower_ref_z = self.support_mean_z(s, leg);
+                }
                 let until = *self.lowering_until.get_or_insert_with(|| {
                     self.now + g.max_lower_m / g.shift_speed_m_s + g.settle_s
                 });
@@ -990,10 +1011,26 @@ impl GaitPlanner {
         cmds
     }
 
+    /// The mean ankle z in {P} of the legs other than `free`.
+    fn support_mean_z(&self, s: &proto::SensingState, free: LegId) -> f64 {
+        LegId::ALL
+            .into_iter()
+            .filter(|l| *l != free)
+            .map(|l| s.legs[l.index()].ankle_platform_m[2])
+            .sum::<f64>()
+            / 3.0
+    }
+
     /// The free leg has landed on the tread: its rise is the step's height. A leg that came
     /// down at the level it started from never got over the edge: the climb stops there.
     fn land(&mut self, s: &proto::SensingState, leg: LegId, a: &Point3<f64>, how: &str) {
-        let h = a.z - self.ground_z;
+        // In {P}: less however far the chassis was lowered to reach (the support ankles rose).
+        let lowered = if self.lowering_until.is_some() {
+            self.support_mean_z(s, leg) - self.lower_ref_z
+        } else {
+            0.0
+        };
+        let h = a.z - self.ground_z - lowered;
         if h < self.config.gait.min_step_m {
             self.targets = [None; 4];
             self.fail(format!(
@@ -1067,9 +1104,18 @@ impl GaitPlanner {
         let Some(leg) = self.lifted else { return cmds };
         let g = &self.config.gait;
         let fz = s.legs[leg.index()].force_world_n[2] + self.hanging_n;
+        let a = Self::ankle(s, leg);
+        if self.stage == 1 && a.z < self.lowest.0 - 0.001 {
+            self.lowest = (a.z, self.now);
+        }
+        let stalled = self.now - self.lowest.1 > g.stall_s;
+        let contact = self.config.detection.contact_force_n;
         match self.stage {
-            0 if self.now >= self.until => self.stage = 1,
-            1 if fz > g.touchdown_force_n => {
+            0 if self.now >= self.until => {
+                self.stage = 1;
+                self.lowest = (f64::INFINITY, self.now);
+            }
+            1 if fz > g.touchdown_force_n || (stalled && fz > contact) => {
                 self.stage = 2;
                 self.targets[leg.index()] = None;
                 cmds[leg.index()] = proto::LegCommand::Brake;
@@ -1227,6 +1273,7 @@ impl GaitPlanner {
 
     fn drive_on(&mut self) {
         self.driven_m = 0.0;
+        self.drive_start_travel_m = None;
         let g = &self.config.gait;
         self.targets = [None; 4];
         let n = self.legs_climbed();
