@@ -253,10 +253,17 @@ impl LegControl {
                     st.angles = sol.angles;
                 }
                 Err(_) => {
+                    // Out of reach: move along each axis only as far as the leg reaches, never
+                    // sideways along the edge of the workspace (a leg lowered beyond its reach
+                    // would otherwise slide back towards its hip: off a step, onto a face).
                     self.counts.unreachable += 1;
-                    if let Some(sol) = model.leg(leg).inverse_or_nearest(&next, 0.0) {
-                        st.tip_m = model.leg(leg).ankle_in_platform(&sol.angles);
-                        st.angles = sol.angles;
+                    for axis in 0..3 {
+                        let mut c = st.tip_m;
+                        c[axis] = next[axis];
+                        if let Ok(sol) = model.leg(leg).inverse(&c, 0.0) {
+                            st.tip_m = c;
+                            st.angles = sol.angles;
+                        }
                     }
                 }
             }

@@ -117,7 +117,7 @@ fn all_four_legs_climb_an_unknown_step_of_0_08_m() {
 }
 
 #[test]
-#[ignore = "step 3 open: at 0.04 m (the wheel radius) the second front leg climbs without driving up to the face again and does not get over the edge; the planner then fails safe (see the closing note)"]
+#[ignore = "step 3 open: at 0.04 m (the wheel radius) the first front leg lands at the end of its abduction reach, 7 cm inward of its place; the plan for the second then finds no reachable x for it after the chassis shift, and the planner fails safe (see the closing note)"]
 fn all_four_legs_climb_an_unknown_step_of_0_04_m() {
     let c = Config::default();
     let run = climb(&c, 0.04, 0.3, 250.0);
