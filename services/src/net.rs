@@ -3,7 +3,11 @@
 
 use anyhow::{anyhow, Context};
 
-/// A zenoh peer configuration listening on `listen` and connecting to `connect`.
+/// A zenoh peer configuration listening on `listen` and connecting to `connect`, with zenoh's
+/// low-latency unicast transport (no batching or priority queues; QoS off, which it requires):
+/// every tick of the lockstep loop waits on four messages in sequence, and this mode took the
+/// in-process climb from 1.54× to 1.91× real time (BENCHMARKS.md). Every peer of a robot must use
+/// it, including those started with `--zenoh-config`.
 pub fn peer_config(listen: &[String], connect: &[String]) -> anyhow::Result<zenoh::Config> {
     let mut c = zenoh::Config::default();
     let json = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
@@ -15,6 +19,8 @@ pub fn peer_config(listen: &[String], connect: &[String]) -> anyhow::Result<zeno
     set(&mut c, "scouting/multicast/enabled", "false")?;
     set(&mut c, "listen/endpoints", &json(listen))?;
     set(&mut c, "connect/endpoints", &json(connect))?;
+    set(&mut c, "transport/unicast/lowlatency", "true")?;
+    set(&mut c, "transport/unicast/qos/enabled", "false")?;
     Ok(c)
 }
 
