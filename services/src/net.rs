@@ -5,9 +5,9 @@ use anyhow::{anyhow, Context};
 
 /// A zenoh peer configuration listening on `listen` and connecting to `connect`, with zenoh's
 /// low-latency unicast transport (no batching or priority queues; QoS off, which it requires):
-/// every tick of the lockstep loop waits on four messages in sequence, and this mode took the
-/// in-process climb from 1.54× to 1.91× real time (BENCHMARKS.md). Every peer of a robot must use
-/// it, including those started with `--zenoh-config`.
+/// every tick of the lockstep loop waits on four messages in sequence (BENCHMARKS.md: the 6 s
+/// lockstep test went from 1.61× to 1.94× real time; full climbs vary between 1.6× and 1.9×).
+/// Every peer of a robot must use it, including those started with `--zenoh-config`.
 pub fn peer_config(listen: &[String], connect: &[String]) -> anyhow::Result<zenoh::Config> {
     let mut c = zenoh::Config::default();
     let json = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());

@@ -1,6 +1,7 @@
-//! Each service as its own process (`hwlv service ...`), peers on loopback: the plant listens,
-//! the others connect to it and find each other by gossip. The same gait as the direct loop of
-//! the same cores, at the same ticks; the logger received every tick.
+//! Each service as its own process (`hwlv service ...`), peers on loopback, every pair linked
+//! explicitly (each listens on its own port and connects to the ones before it: no reliance on
+//! gossip timing). The same gait as the direct loop of the same cores, at the same ticks; the
+//! logger received every tick.
 #![allow(clippy::unwrap_used)]
 
 use std::process::{Child, Command, Stdio};
@@ -19,7 +20,7 @@ impl Drop for Guard {
     }
 }
 
-fn service(args: &[&str]) -> Guard {
+fn service(args: &[String]) -> Guard {
     Guard(
         Command::new(env!("CARGO_BIN_EXE_hwlv"))
             .arg("service")
@@ -41,20 +42,28 @@ fn free_port() -> u16 {
 
 #[test]
 fn five_processes_run_the_gait_of_the_direct_loop() {
-    let port = free_port();
-    let plant_ep = format!("tcp/127.0.0.1:{port}");
+    let eps: Vec<String> = (0..5)
+        .map(|_| format!("tcp/127.0.0.1:{}", free_port()))
+        .collect();
+    let plant_ep = eps[0].clone();
+    // Service k listens on eps[k] and connects to eps[..k] (the plant, eps[0], starts last).
+    let args = |k: usize, name: &str, json: bool| -> Vec<String> {
+        let mut a = vec![name.to_string(), "--listen".into(), eps[k].clone()];
+        for e in &eps[..k] {
+            a.push("--connect".into());
+            a.push(e.clone());
+        }
+        if json {
+            a.push("--json".into());
+        }
+        a
+    };
     let others: Vec<Guard> = ["sensing", "planner", "leg-control"]
         .into_iter()
-        .map(|s| service(&[s, "--connect", &plant_ep, "--listen", "tcp/127.0.0.1:0"]))
+        .enumerate()
+        .map(|(i, s)| service(&args(i + 1, s, false)))
         .collect();
-    let mut logger = service(&[
-        "logger",
-        "--connect",
-        &plant_ep,
-        "--listen",
-        "tcp/127.0.0.1:0",
-        "--json",
-    ]);
+    let mut logger = service(&args(4, "logger", true));
     let seconds = 6.0;
     let t0 = Instant::now();
     let plant = Command::new(env!("CARGO_BIN_EXE_hwlv"))
