@@ -532,8 +532,9 @@ pub async fn run_plant(
             &proto::Message::SensorReadings(readings.clone()),
         )
         .await?;
-        let truth = plant.truth();
-        put(&truth_out, &proto::Message::GroundTruth(truth.clone())).await?;
+        // Built once: published, then observed by reference (no copy per tick).
+        let truth = proto::Message::GroundTruth(plant.truth());
+        put(&truth_out, &truth).await?;
         // Lockstep: wait for this tick's targets.
         if let Clock::Lockstep { max_wait } = clock {
             let deadline = tokio::time::Instant::now() + max_wait;
@@ -555,7 +556,9 @@ pub async fn run_plant(
                 lifted = st.lifted_leg;
             }
         }
-        observer.observe(report.final_phase, lifted, &truth);
+        if let proto::Message::GroundTruth(t) = &truth {
+            observer.observe(report.final_phase, lifted, t);
+        }
         if matches!(
             report.final_phase,
             proto::Phase::Done | proto::Phase::Failed

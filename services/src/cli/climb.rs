@@ -123,7 +123,7 @@ pub fn run(cli: &Cli, args: &ClimbArgs, out: &mut dyn Write) -> Result<(), CliEr
     let terrain = sc.terrain(&config)?;
     if args.direct {
         let report = run_direct(&config, &terrain, sc.seconds, 0.0)?.report;
-        return print_report(out, &report, None, sc, sc.height(&config), args.json);
+        return print_report(out, &report, None, None, sc.height(&config), args.json);
     }
     let (report, logged) = runtime()?.block_on(run_in_process(
         &config,
@@ -135,18 +135,19 @@ pub fn run(cli: &Cli, args: &ClimbArgs, out: &mut dyn Write) -> Result<(), CliEr
         out,
         &report,
         Some(&logged),
-        sc,
+        Some(sc.clock),
         sc.height(&config),
         args.json,
     )
 }
 
 /// Prints a run (one JSON object with `json`); an error with the reason when it did not succeed.
+/// `clock` is `None` for the direct loop (no clock: the cores are called in turn).
 pub fn print_report(
     out: &mut dyn Write,
     report: &RunReport,
     logged: Option<&LoggerCounts>,
-    sc: &Scenario,
+    clock: Option<ClockArg>,
     height: f64,
     json: bool,
 ) -> Result<(), CliError> {
@@ -177,7 +178,7 @@ pub fn print_report(
                 "real_time_factor": report.sim_time_s / report.wall_time_s.max(1e-9),
                 "min_mos_m": m.min_mos_m,
                 "max_load_imbalance": m.max_load_imbalance,
-                "clock": format!("{:?}", sc.clock).to_lowercase(),
+                "clock": clock.map_or("direct".to_string(), |c| format!("{c:?}").to_lowercase()),
                 "ticks": report.ticks,
                 "missed_ticks": report.missed_ticks,
                 "logger": logged.map(|l| json!({"received": l.received, "refused": l.refused})),

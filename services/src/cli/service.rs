@@ -128,7 +128,14 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
                     sc.clock.clock(sc.max_wait_ms),
                 )
                 .await?;
-                print_report(out, &report, None, sc, sc.height(&config), args.json)
+                print_report(
+                    out,
+                    &report,
+                    None,
+                    Some(sc.clock),
+                    sc.height(&config),
+                    args.json,
+                )
             }
             ServiceName::Logger => {
                 let task = start_logger(&session, &robot, stop_rx).await?;
