@@ -24,6 +24,11 @@ use hwlv_sim::{Config, LegId, RobotModel, SupportPolygon};
 
 use super::support::{plan_support_with, SupportPlan};
 
+/// The relaxation test "the free leg still presses the face": its sensed F_x below `−f`.
+fn free_leg_pressed(free: Option<LegId>) -> impl Fn(&proto::SensingState, f64) -> bool {
+    move |s, f| free.is_some_and(|l| s.legs[l.index()].force_world_n[0] < -f)
+}
+
 /// One phase change, for the run's log.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PhaseEvent {
@@ -324,11 +329,7 @@ impl GaitPlanner {
                 }
                 if self.now >= self.until {
                     // The rolling leaves traction stored in the legs too: relax it first.
-                    let leg = self.lifted;
-                    let pressed = |s: &proto::SensingState, f: f64| {
-                        leg.is_some_and(|l| s.legs[l.index()].force_world_n[0] < -f)
-                    };
-                    if let Some(cmds) = self.relaxing(s, pressed) {
+                    if let Some(cmds) = self.relaxing(s, free_leg_pressed(self.lifted)) {
                         return cmds;
                     }
                     self.lift_free_leg(s);
@@ -451,11 +452,7 @@ impl GaitPlanner {
             }
             return std::array::from_fn(|_| proto::LegCommand::Brake);
         }
-        let leg = self.lifted;
-        let pressed = |s: &proto::SensingState, f: f64| {
-            leg.is_some_and(|l| s.legs[l.index()].force_world_n[0] < -f)
-        };
-        if let Some(cmds) = self.relaxing(s, pressed) {
+        if let Some(cmds) = self.relaxing(s, free_leg_pressed(self.lifted)) {
             return cmds;
         }
         self.redistribute(s);
