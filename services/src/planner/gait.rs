@@ -68,11 +68,6 @@ pub struct GaitPlanner {
     relaxed_at: Option<f64>,
     /// The lowest ankle z of a lowering leg so far, and when it got there.
     lowest: (f64, f64),
-    /// CoP corrections after the chassis shift: how many, the last one, and their sum (undone
-    /// with the shift at the reload).
-    corrections: u32,
-    correction_step: Vector3<f64>,
-    correction_total: Vector3<f64>,
     /// Chassis moves on four wheels before the lift (when the CoG was not yet inside the
     /// three-leg support by the margin): how many, the last one, their sum, and when the
     /// current one ends.
@@ -98,7 +93,6 @@ pub struct GaitPlanner {
     released_s: f64,
     /// Low-pass filtered F_x of the free leg, N.
     fx_filtered: f64,
-    climb_start_z: f64,
     /// The free leg's ankle z in {P} while it still stood on the ground.
     ground_z: f64,
     step_heights_m: Vec<f64>,
@@ -145,9 +139,6 @@ impl GaitPlanner {
             lower_ref_z: 0.0,
             recentre_shift: Vector3::zeros(),
             land_y: 0.0,
-            corrections: 0,
-            correction_step: Vector3::zeros(),
-            correction_total: Vector3::zeros(),
             pre_shifts: 0,
             pre_shift_step: Vector3::zeros(),
             pre_shift_total: Vector3::zeros(),
@@ -157,7 +148,6 @@ impl GaitPlanner {
             pressed: false,
             released_s: 0.0,
             fx_filtered: 0.0,
-            climb_start_z: 0.0,
             ground_z: 0.0,
             step_heights_m: Vec::new(),
             heights: [0.0; 4],
@@ -317,11 +307,7 @@ impl GaitPlanner {
             Phase::RelocatingSupport => {
                 if let Some(until) = self.pre_shift_until {
                     if self.now < until {
-                        let d = self.pre_shift_step;
-                        return std::array::from_fn(|_| proto::LegCommand::ChassisShift {
-                            delta_world_m: [d.x, d.y, 0.0],
-                            max_speed_m_s: g.shift_speed_m_s,
-                        });
+                        return self.shift_all(self.pre_shift_step);
                     }
                     self.pre_shift_until = None;
                     self.relax_t0 = None;
@@ -536,8 +522,6 @@ impl GaitPlanner {
             plan.push.max_push_n
         );
         self.plan = Some(plan);
-        self.corrections = 0;
-        self.correction_total = Vector3::zeros();
         self.pre_shifts = 0;
         self.pre_shift_total = Vector3::zeros();
         self.pre_shift_until = None;
@@ -600,7 +584,7 @@ impl GaitPlanner {
         if mos < self.config.planner.min_mos_m {
             if self.pre_shifts < 2 {
                 self.pre_shifts += 1;
-                let step = 0.5 * (self.total_shift(false) - self.pre_shift_total);
+                let step = 0.5 * (self.total_shift() - self.pre_shift_total);
                 self.pre_shift_total += step;
                 self.pre_shift_step = step;
                 self.pre_shift_until = Some(
@@ -663,10 +647,10 @@ impl GaitPlanner {
         cmds
     }
 
-    /// The planned chassis shift (`sign` +1), or its undoing with the CoP corrections (−1).
+    /// The rest of the planned chassis shift (`sign` +1), or the undoing of all of it (−1).
     fn shift_commands(&self, sign: f64, with_lifted: bool) -> [proto::LegCommand; 4] {
         let shift = if sign < 0.0 {
-            self.total_shift(true)
+            self.total_shift()
         } else {
             self.remaining_shift()
         };
@@ -688,51 +672,39 @@ impl GaitPlanner {
 
     /// The planned shift less what was made on four wheels before the lift.
     fn remaining_shift(&self) -> Vector3<f64> {
-        self.total_shift(false) - self.pre_shift_total
+        self.total_shift() - self.pre_shift_total
     }
 
-    /// The planned shift, plus the CoP corrections made after it when `with_corrections`.
-    fn total_shift(&self, with_corrections: bool) -> Vector3<f64> {
+    /// The planned chassis shift.
+    fn total_shift(&self) -> Vector3<f64> {
         let planned = self
             .plan
             .as_ref()
             .map(|p| p.shift.shift_m)
             .unwrap_or_default();
-        let planned = Vector3::new(planned.x, planned.y, 0.0);
-        if with_corrections {
-            planned + self.correction_total
-        } else {
-            planned
-        }
+        Vector3::new(planned.x, planned.y, 0.0)
+    }
+
+    /// Every leg moves its tip by −`d` with the wheel locked: the chassis moves by +`d`.
+    fn shift_all(&self, d: Vector3<f64>) -> [proto::LegCommand; 4] {
+        std::array::from_fn(|_| proto::LegCommand::ChassisShift {
+            delta_world_m: [d.x, d.y, d.z],
+            max_speed_m_s: self.config.gait.shift_speed_m_s,
+        })
     }
 
     fn shifting(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
         // The free leg shifts with the others, in the air: it keeps its place over the ground,
         // so that it lands where it would stand once the chassis is back.
-        let mut cmds = self.shift_commands(1.0, true);
+        let cmds = self.shift_commands(1.0, true);
         if self.stage == 3 {
             // The free leg moves to its own plane.
             if self.now < self.until {
                 return self.hold_all();
             }
-            return self.start_climb(s);
-        }
-        if self.stage == 2 {
-            // A correction: the chassis moves by the CoP error.
-            let d = self.correction_step;
-            cmds = std::array::from_fn(|_| proto::LegCommand::ChassisShift {
-                delta_world_m: [d.x, d.y, 0.0],
-                max_speed_m_s: self.config.gait.shift_speed_m_s,
-            });
-            if self.now >= self.until {
-                self.stage = 1;
-                self.relax_t0 = None;
-                self.relaxed_at = None;
-            }
-            return cmds;
+            return self.start_climb();
         }
         if self.now >= self.until {
-            self.stage = self.stage.max(1);
             // The shift leaves traction stored in the support legs; at different heights it
             // would shift their loads: let it relax by rolling before the climb.
             let free = self.lifted;
@@ -748,20 +720,6 @@ impl GaitPlanner {
                     relax[l.index()] = cmds[l.index()].clone();
                 }
                 return relax;
-            }
-            if let Some(err) = self.cop_error(s) {
-                let g = &self.config.gait;
-                if g.cop_corrections > 0
-                    && err.norm() > g.cop_tolerance_m
-                    && self.corrections < g.cop_corrections
-                {
-                    self.corrections += 1;
-                    self.correction_step = err;
-                    self.correction_total += err;
-                    self.stage = 2;
-                    self.until = self.now + self.motion_time(err.norm(), g.shift_speed_m_s);
-                    return cmds;
-                }
             }
             if let Some(leg) = self.lifted {
                 // Climb in the leg's own plane (no abduction), so that a leg raised high keeps
@@ -780,10 +738,9 @@ impl GaitPlanner {
         cmds
     }
 
-    fn start_climb(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
+    fn start_climb(&mut self) -> [proto::LegCommand; 4] {
         if let Some(leg) = self.lifted {
             self.targets[leg.index()] = None;
-            self.climb_start_z = Self::ankle(s, leg).z;
         }
         self.pressed = false;
         self.released_s = 0.0;
@@ -797,22 +754,6 @@ impl GaitPlanner {
             format!("hybrid control at f_x,desired = {f:.1} N"),
         );
         self.hold_all()
-    }
-
-    /// Target centre of pressure (the centroid of the support contacts: equal loads) less the
-    /// sensed one, in {W} axes; `None` without a lifted leg or a sensed CoP.
-    fn cop_error(&self, s: &proto::SensingState) -> Option<Vector3<f64>> {
-        let free = self.lifted?;
-        let cop = s.cop_m?;
-        let support: Vec<[f64; 3]> = LegId::ALL
-            .into_iter()
-            .filter(|l| *l != free)
-            .map(|l| s.legs[l.index()].ankle_world_m)
-            .collect();
-        let n = support.len() as f64;
-        let cx = support.iter().map(|a| a[0]).sum::<f64>() / n;
-        let cy = support.iter().map(|a| a[1]).sum::<f64>() / n;
-        Some(Vector3::new(cx - cop[0], cy - cop[1], 0.0))
     }
 
     fn climbing(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
@@ -899,17 +840,12 @@ impl GaitPlanner {
     /// over the edge still to come.
     fn max_tip_z(&self, leg: LegId, a: &Point3<f64>) -> f64 {
         let margin = self.config.planner.knee_margin_deg.to_radians();
-        self.reach_z(leg, a, 0.4, margin) - self.config.gait.over_rise_m
-    }
-
-    /// The farthest tip z the leg reaches at the x and y of `a`, searching from `a.z` by up to
-    /// `range` (up when positive, down when negative), keeping the knee `margin`.
-    fn reach_z(&self, leg: LegId, a: &Point3<f64>, range: f64, margin: f64) -> f64 {
         let g = self.model.leg(leg);
         let ok = |z: f64| g.inverse(&Point3::new(a.x, a.y, z), margin).is_ok();
-        let (mut inside, mut outside) = (a.z, a.z + range);
+        // Bisect between the current z (reached) and 0.4 m above it.
+        let (mut inside, mut outside) = (a.z, a.z + 0.4);
         if ok(outside) {
-            return outside;
+            return outside - self.config.gait.over_rise_m;
         }
         for _ in 0..40 {
             let mid = 0.5 * (inside + outside);
@@ -919,7 +855,7 @@ impl GaitPlanner {
                 outside = mid;
             }
         }
-        inside
+        inside - self.config.gait.over_rise_m
     }
 
     fn end_of_step(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
@@ -1001,7 +937,7 @@ impl GaitPlanner {
             return cmds;
         }
         if self.now >= self.until {
-            let shift = self.total_shift(true);
+            let shift = self.total_shift();
             self.until = self.now + self.motion_time(shift.norm(), g.shift_speed_m_s);
             self.enter(Phase::Reloading, "chassis and support legs back to nominal");
         }
@@ -1218,11 +1154,7 @@ impl GaitPlanner {
         }
         if self.stage == 1 {
             if self.now < self.until {
-                let d = self.recentre_shift;
-                return std::array::from_fn(|_| proto::LegCommand::ChassisShift {
-                    delta_world_m: [d.x, d.y, 0.0],
-                    max_speed_m_s: g.shift_speed_m_s,
-                });
+                return self.shift_all(self.recentre_shift);
             }
             self.posture(s);
             return self.hold_all();
