@@ -4,10 +4,8 @@
 use anyhow::{anyhow, Context};
 
 /// A zenoh peer configuration listening on `listen` and connecting to `connect`, with zenoh's
-/// low-latency unicast transport (no batching or priority queues; QoS off, which it requires):
-/// every tick of the lockstep loop waits on four messages in sequence (BENCHMARKS.md: the 6 s
-/// lockstep test went from 1.61× to 1.94× real time; full climbs vary between 1.6× and 1.9×).
-/// Every peer of a robot must use it, including those started with `--zenoh-config`.
+/// default (universal) unicast transport. The low-latency transport was faster (BENCHMARKS.md)
+/// but 2 of about 8 starts never completed their links, so it is not used.
 pub fn peer_config(listen: &[String], connect: &[String]) -> anyhow::Result<zenoh::Config> {
     let mut c = zenoh::Config::default();
     let json = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
@@ -19,8 +17,6 @@ pub fn peer_config(listen: &[String], connect: &[String]) -> anyhow::Result<zeno
     set(&mut c, "scouting/multicast/enabled", "false")?;
     set(&mut c, "listen/endpoints", &json(listen))?;
     set(&mut c, "connect/endpoints", &json(connect))?;
-    set(&mut c, "transport/unicast/lowlatency", "true")?;
-    set(&mut c, "transport/unicast/qos/enabled", "false")?;
     Ok(c)
 }
 
