@@ -17,6 +17,7 @@ use hwlv_protocol as proto;
 use hwlv_sim::{Config, Plant, Terrain};
 
 use crate::leg_control::LegControl;
+use crate::logger::{Logger, LoggerCounts};
 use crate::metrics::{ClimbMetrics, ClimbObserver};
 use crate::net::loopback_mesh;
 use crate::planner::GaitPlanner;
@@ -332,68 +333,42 @@ pub async fn start_leg_control(
     }))
 }
 
-/// What the logger placeholder received, per stream: messages decoded for this robot, and
-/// payloads it refused (not a frame of this protocol version, or for another robot).
-#[derive(Clone, Debug, Default, PartialEq, Eq)]
-pub struct LoggerCounts {
-    pub received: std::collections::BTreeMap<String, u64>,
-    pub refused: u64,
-}
-
-impl LoggerCounts {
-    /// Messages received on one stream.
-    pub fn of(&self, stream: proto::Stream) -> u64 {
-        self.received.get(stream.suffix()).copied().unwrap_or(0)
-    }
-}
-
-/// Logger (a placeholder until step 4 makes it a recorder): subscribes to everything of the
-/// robot and counts what it receives, per stream. The task returns the counts when stopped.
+/// Logger: subscribes to everything of the robot and hands each payload to the [`Logger`]
+/// core (which counts, filters and records). The task returns the counts when stopped, after
+/// closing the recording, or the recording's first write error.
 pub async fn start_logger(
     session: &zenoh::Session,
-    robot: &proto::RobotId,
+    mut logger: Logger,
     mut stop: watch::Receiver<bool>,
-) -> anyhow::Result<tokio::task::JoinHandle<LoggerCounts>> {
-    let (tx, mut rx) = mpsc::unbounded_channel::<(String, Vec<u8>)>();
-    let key = proto::all_key(robot);
+) -> anyhow::Result<tokio::task::JoinHandle<anyhow::Result<LoggerCounts>>> {
+    let (tx, mut rx) = mpsc::unbounded_channel::<(zenoh::key_expr::KeyExpr<'static>, Vec<u8>)>();
+    let key = proto::all_key(logger.robot());
     let sub = session
         .declare_subscriber(key.clone())
         .callback(move |sample| {
             let _ = tx.send((
-                sample.key_expr().as_str().to_string(),
+                sample.key_expr().clone().into_owned(),
                 sample.payload().to_bytes().into_owned(),
             ));
         })
         .await
         .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
-    let robot = robot.clone();
     Ok(tokio::spawn(async move {
         let _sub = sub;
-        let mut counts = LoggerCounts::default();
-        let count = |key: &str, bytes: &[u8], counts: &mut LoggerCounts| {
-            let stream = proto::Stream::ALL
-                .into_iter()
-                .find(|s| key.ends_with(s.suffix()));
-            match (stream, decode_for(&robot, bytes)) {
-                (Some(s), Some(_)) => {
-                    *counts.received.entry(s.suffix().to_string()).or_default() += 1
-                }
-                // Liveliness and other keys of the robot are not messages of the protocol.
-                (None, _) => {}
-                (Some(_), None) => counts.refused += 1,
-            }
-        };
         loop {
             tokio::select! {
                 _ = stop.changed() => break,
-                Some((key, bytes)) = rx.recv() => count(&key, &bytes, &mut counts),
+                Some((key, bytes)) = rx.recv() => logger.on_payload(key.as_str(), &bytes),
             }
         }
-        // What arrived before the stop is counted too.
+        // What arrived before the stop is recorded too.
         while let Ok((key, bytes)) = rx.try_recv() {
-            count(&key, &bytes, &mut counts);
+            logger.on_payload(key.as_str(), &bytes);
         }
-        counts
+        tokio::task::spawn_blocking(move || logger.finish())
+            .await
+            .map_err(|e| anyhow!("closing the recording: {e}"))?
+            .map_err(anyhow::Error::from)
     }))
 }
 
@@ -581,6 +556,7 @@ pub async fn run_in_process(
     terrain: &Terrain,
     seconds: f64,
     clock: Clock,
+    recorder: Option<hwlv_viewer::Recorder>,
 ) -> anyhow::Result<(RunReport, LoggerCounts)> {
     let robot = proto::RobotId::new(config.robot.id.clone())?;
     let mut sessions = Vec::with_capacity(5);
@@ -594,7 +570,12 @@ pub async fn run_in_process(
     let [plant_s, sensing_s, planner_s, control_s, logger_s]: [zenoh::Session; 5] =
         sessions.try_into().map_err(|_| anyhow!("five sessions"))?;
     let (stop_tx, stop_rx) = watch::channel(false);
-    let logger = start_logger(&logger_s, &robot, stop_rx.clone()).await?;
+    let logger = start_logger(
+        &logger_s,
+        Logger::new(robot.clone(), recorder),
+        stop_rx.clone(),
+    )
+    .await?;
     let tasks = [
         start_sensing(&sensing_s, config, &robot, stop_rx.clone()).await?,
         start_planner(&planner_s, config, &robot, stop_rx.clone()).await?,
@@ -607,7 +588,7 @@ pub async fn run_in_process(
     for t in tasks {
         let _ = tokio::time::timeout(Duration::from_secs(2), t).await;
     }
-    let counts = tokio::time::timeout(Duration::from_secs(2), logger)
+    let counts = tokio::time::timeout(Duration::from_secs(30), logger)
         .await
         .map_err(|_| anyhow!("the logger did not stop"))?
         .map_err(|e| anyhow!("the logger task: {e}"))?;
@@ -617,7 +598,7 @@ pub async fn run_in_process(
             .map_err(|e| anyhow!("closing a session: {e}"))
             .context("shutdown")?;
     }
-    Ok((report?, counts))
+    Ok((report?, counts?))
 }
 
 /// A direct run: the report, and the plant and planner as they ended (for tests).

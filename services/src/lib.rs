@@ -8,6 +8,7 @@ pub mod cli;
 pub mod conic;
 pub mod distributed;
 pub mod leg_control;
+pub mod logger;
 pub mod metrics;
 pub mod net;
 pub mod planner;

@@ -161,13 +161,16 @@ fn sim_reports_standing_and_rolling_figures() {
 }
 
 #[test]
-fn climb_on_flat_ground_drives_on_and_reports_no_step() {
-    let o = hwlv(&["climb", "--step-height", "0", "--json"]);
+fn climb_on_flat_ground_drives_on_reports_no_step_and_records_every_tick() {
+    let rrd = scratch("flat.rrd", "");
+    let rrd_s = rrd.to_str().unwrap();
+    let o = hwlv(&["climb", "--step-height", "0", "--json", "--out", rrd_s]);
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["success"], true, "{v}");
     assert_eq!(v["legs_climbed"], 0);
     assert_eq!(v["missed_ticks"], 0);
+    assert_eq!(v["recording"], rrd_s);
     let phases = v["phases"].as_array().unwrap();
     assert!(
         phases.iter().any(|p| p["event"]
@@ -176,9 +179,128 @@ fn climb_on_flat_ground_drives_on_and_reports_no_step() {
             .contains("without finding a step")),
         "{v}"
     );
+    let ticks = v["ticks"].as_u64().unwrap();
+
+    // Read it back: every tick of the chassis pose, what the logger received, the phases.
+    let o = hwlv(&["inspect", rrd_s, "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let i: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(i["complete"], true, "{i}");
+    assert_eq!(i["rerun_version"], "0.36.3");
+    assert_eq!(i["entities"]["world/hwlv1/chassis"]["rows"], ticks, "{i}");
+    assert_eq!(i["received"]["plant/truth"], ticks, "{i}");
+    assert_eq!(
+        i["received"]["plant/truth"], v["logger"]["received"]["plant/truth"],
+        "{i}"
+    );
+    assert_eq!(i["refused"], 0);
+    let duration = i["duration_s"].as_f64().unwrap();
+    assert!(
+        (duration - v["sim_time_s"].as_f64().unwrap()).abs() < 0.01,
+        "{i}"
+    );
+    assert!(i["phases"].as_array().unwrap().iter().any(|p| p["text"]
+        .as_str()
+        .unwrap()
+        .contains("without finding a step")));
+    assert!(
+        i["peak_forces"]["leg1"]["fz_max_n"].as_f64().unwrap() > 5.0,
+        "{i}"
+    );
+    let o = hwlv(&["inspect", rrd_s]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("world/hwlv1/chassis"));
+
+    // A copy cut short is refused, unless asked to read what comes before the cut.
+    let bytes = std::fs::read(&rrd).unwrap();
+    let cut = scratch("cut.rrd", "");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let o = hwlv(&["inspect", cut.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("truncated"), "{}", stderr(&o));
+    let o = hwlv(&["inspect", cut.to_str().unwrap(), "--partial", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let part: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(part["complete"], false);
+    let rows = part["entities"]["world/hwlv1/chassis"]["rows"]
+        .as_u64()
+        .unwrap();
+    assert!(rows > 0 && rows < ticks, "{rows} of {ticks}");
+
+    // Another Rerun version: the same file with the version bytes of the header changed.
+    let mut other = bytes.clone();
+    other[4..8].copy_from_slice(&[0, 35, 0, 0]);
+    let old = scratch("old.rrd", "");
+    std::fs::write(&old, &other).unwrap();
+    let o = hwlv(&["inspect", old.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("Rerun 0.35.0"), "{}", stderr(&o));
+
+    // Not a recording at all.
+    let text = scratch("notes.rrd", "these are not the bytes you are looking for");
+    let o = hwlv(&["inspect", text.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("not a Rerun recording"),
+        "{}",
+        stderr(&o)
+    );
+
     let o = hwlv(&["climb", "--step-height=-1"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("--step-height"), "{}", stderr(&o));
+}
+
+#[test]
+fn a_recording_killed_with_sigkill_reads_back_to_its_last_chunk() {
+    let rrd = scratch("killed.rrd", "");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_hwlv"))
+        .args(["climb", "--seconds", "60", "--out", rrd.to_str().unwrap()])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Until a few chunks are written (a chunk per entity every 1000 ticks, about 0.6 s here).
+    let t0 = std::time::Instant::now();
+    while std::fs::metadata(&rrd).map_or(0, |m| m.len()) < 2_000_000 {
+        assert!(t0.elapsed().as_secs() < 120, "nothing written");
+        assert!(child.try_wait().unwrap().is_none(), "the climb ended early");
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let o = hwlv(&["inspect", rrd.to_str().unwrap(), "--partial", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let i: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(i["complete"], false, "no footer after a SIGKILL");
+    let rows = i["entities"]["world/hwlv1/chassis"]["rows"]
+        .as_u64()
+        .unwrap();
+    assert!(
+        rows >= 1000 && rows.is_multiple_of(1000),
+        "whole chunks of 1000 ticks: {rows}"
+    );
+}
+
+#[test]
+fn an_unwritable_recording_is_an_error_before_anything_starts() {
+    let o = hwlv(&["climb", "--out", "/nonexistent/dir/climb.rrd"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("/nonexistent/dir/climb.rrd"),
+        "{}",
+        stderr(&o)
+    );
+    let o = hwlv(&["service", "logger", "--out", "/nonexistent/dir/l.rrd"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("/nonexistent/dir/l.rrd"),
+        "{}",
+        stderr(&o)
+    );
+    let o = hwlv(&["service", "sensing", "--out", "x.rrd"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("flags of the logger"), "{}", stderr(&o));
 }
 
 #[test]

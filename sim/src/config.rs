@@ -32,6 +32,7 @@ pub struct Config {
     pub detection: DetectionConfig,
     pub control: ControlConfig,
     pub gait: GaitConfig,
+    pub logger: LoggerConfig,
 }
 
 /// `[robot]`
@@ -272,6 +273,21 @@ pub struct ControlConfig {
     pub max_tip_speed_m_s: f64,
     pub jacobian_damping_m: f64,
     pub wheel_accel_rad_s2: f64,
+}
+
+/// `[logger]`: how the logger writes its Rerun recording.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LoggerConfig {
+    /// The 3D scene (the leg links' poses, the force arrows) and the joint angles are written
+    /// every this many plant ticks; the chassis pose, its height and pitch and the sensed forces
+    /// every tick.
+    pub scene_every_ticks: u32,
+    /// Plant ticks gathered into one chunk per entity before they go to the recording: the
+    /// most a SIGKILL can lose, beside what the operating system had not written.
+    pub batch_ticks: u32,
+    /// Length of the force arrows in the 3D view, m per N.
+    pub force_arrow_m_per_n: f64,
 }
 
 /// What was wrong with a configuration, and where.
@@ -695,6 +711,15 @@ impl Validator<'_> {
         self.positive("control.max_tip_speed_m_s", c.control.max_tip_speed_m_s)?;
         self.non_negative("control.jacobian_damping_m", c.control.jacobian_damping_m)?;
         self.positive("control.wheel_accel_rad_s2", c.control.wheel_accel_rad_s2)?;
+        for (key, v) in [
+            ("logger.scene_every_ticks", c.logger.scene_every_ticks),
+            ("logger.batch_ticks", c.logger.batch_ticks),
+        ] {
+            if v == 0 || v > 100_000 {
+                return Err(self.err(key, "must be 1 to 100000"));
+            }
+        }
+        self.positive("logger.force_arrow_m_per_n", c.logger.force_arrow_m_per_n)?;
         let g = &c.gait;
         self.finite("gait.drive_wheel_rad_s", g.drive_wheel_rad_s)?;
         for (key, v) in [

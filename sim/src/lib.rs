@@ -15,7 +15,7 @@ pub use config::{BoundsMode, Config, ConfigError, OutOfRange, WheelShape};
 pub use hwlv_protocol::LegId;
 pub use kinematics::{IkError, IkSolution, JointAngles, LegGeometry};
 pub use plant::{Plant, PlantError};
-pub use robot::RobotModel;
+pub use robot::{LegJoints, RobotModel};
 pub use sensor::{ForceSensor, SpringDeflection};
 pub use stability::{centre_of_pressure, SupportPolygon};
 pub use terrain::Terrain;

@@ -282,13 +282,15 @@ impl Plant {
             let q = q0[leg.index()];
             let frames = g.frames_in_platform(&q);
             let mass = model.leg_mass_points(leg, &q);
-            let hip0 = Point3::from(g.hip_in_platform_m);
-            let f2 = Point3::from(frames[1].translation.vector);
-            let knee = Point3::from(frames[2].translation.vector);
-            let ankle = Point3::from(frames[3].translation.vector);
+            let crate::robot::LegJoints {
+                hip: hip0,
+                frame2: f2,
+                knee,
+                pivot,
+                slider_top,
+                ankle,
+            } = model.leg_joints(leg, &q);
             let shank_dir = (ankle - knee) / g.l3_m;
-            let pivot = ankle - shank_dir * model.sensor_arm_at_rest_m();
-            let slider_top = pivot + shank_dir * model.sensor.lever_m;
             let w = |p: &Point3<f64>| world_from_platform * p;
             // Joint axes in the world at build time: z0 = x_P for θ1; z2 (= z3 = z4) for the
             // rest; x4 along the shank for the prismatic joint.

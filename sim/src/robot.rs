@@ -21,6 +21,23 @@ pub struct LegMassPoints {
     pub wheel_m: Point3<f64>,
 }
 
+/// The joints along one leg in {P}, from the hip to the wheel axle (springs at rest).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LegJoints {
+    /// Frame {0}: the hip abduction joint θ1 on the chassis.
+    pub hip: Point3<f64>,
+    /// Frame {2}: the hip pitch joint θ2.
+    pub frame2: Point3<f64>,
+    /// Frame {3}: the knee θ3.
+    pub knee: Point3<f64>,
+    /// The force sensor's torsion pivot, `r + L0` above the ankle along the shank.
+    pub pivot: Point3<f64>,
+    /// The sensor's prismatic joint, `r` below the pivot.
+    pub slider_top: Point3<f64>,
+    /// The ankle: sensor tip and wheel axle.
+    pub ankle: Point3<f64>,
+}
+
 /// Masses of one leg's parts, kg.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LegMasses {
@@ -161,28 +178,38 @@ impl RobotModel {
         self.sensor.lever_m + self.sensor.rest_length_m
     }
 
+    /// The joints along one leg in {P} for one posture, springs at rest: the ends of every
+    /// rigid link. The plant builds its link bodies between them, the logger draws them.
+    pub fn leg_joints(&self, leg: LegId, q: &JointAngles) -> LegJoints {
+        let g = self.leg(leg);
+        let frames = g.frames_in_platform(q);
+        let knee = Point3::from(frames[2].translation.vector);
+        let ankle = Point3::from(frames[3].translation.vector);
+        let shank_dir = (ankle - knee) / g.l3_m;
+        let pivot = ankle - shank_dir * self.sensor_arm_at_rest_m();
+        LegJoints {
+            hip: Point3::from(g.hip_in_platform_m),
+            frame2: Point3::from(frames[1].translation.vector),
+            knee,
+            pivot,
+            slider_top: pivot + shank_dir * self.sensor.lever_m,
+            ankle,
+        }
+    }
+
     /// Where one leg's masses sit in {P}: the hip link halfway from {0} to {2}, the thigh at the
     /// middle of L2, the shank at the middle of its rigid part (knee to torsion pivot), the
     /// sensor's arm and slider at their middles (half the sensor mass each), the wheel at the
     /// ankle. The plant puts its bodies' centres of mass at these points.
     pub fn leg_mass_points(&self, leg: LegId, q: &JointAngles) -> LegMassPoints {
-        let g = self.leg(leg);
-        let frames = g.frames_in_platform(q);
-        let hip0 = Point3::from(g.hip_in_platform_m);
-        let f2 = Point3::from(frames[1].translation.vector);
-        let knee = Point3::from(frames[2].translation.vector);
-        let ankle = Point3::from(frames[3].translation.vector);
-        let arm = self.sensor_arm_at_rest_m();
-        let shank_dir = (ankle - knee) / g.l3_m;
-        let pivot = ankle - shank_dir * arm;
-        let slider_top = pivot + shank_dir * self.sensor.lever_m;
+        let j = self.leg_joints(leg, q);
         LegMassPoints {
-            hip_m: nalgebra::center(&hip0, &f2),
-            thigh_m: nalgebra::center(&f2, &knee),
-            shank_m: nalgebra::center(&knee, &pivot),
-            sensor_arm_m: nalgebra::center(&pivot, &slider_top),
-            sensor_slider_m: nalgebra::center(&slider_top, &ankle),
-            wheel_m: ankle,
+            hip_m: nalgebra::center(&j.hip, &j.frame2),
+            thigh_m: nalgebra::center(&j.frame2, &j.knee),
+            shank_m: nalgebra::center(&j.knee, &j.pivot),
+            sensor_arm_m: nalgebra::center(&j.pivot, &j.slider_top),
+            sensor_slider_m: nalgebra::center(&j.slider_top, &j.ankle),
+            wheel_m: j.ankle,
         }
     }
 

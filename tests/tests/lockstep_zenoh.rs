@@ -5,7 +5,9 @@
 use std::time::Duration;
 
 use hwlv_services::distributed::{run_direct, run_in_process, Clock};
+use hwlv_services::logger::open_recorder;
 use hwlv_sim::{Config, Terrain};
+use hwlv_viewer::Sink;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn distributed_lockstep_matches_the_direct_loop() {
@@ -15,6 +17,11 @@ async fn distributed_lockstep_matches_the_direct_loop() {
     let t0 = std::time::Instant::now();
     let direct = run_direct(&c, &terrain, seconds, 0.0).unwrap().report;
     let direct_wall = t0.elapsed().as_secs_f64();
+    let robot = hwlv_protocol::RobotId::new(c.robot.id.clone()).unwrap();
+    let dir = std::env::temp_dir().join(format!("hwlv-lockstep-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let rrd = dir.join("lockstep.rrd");
+    let recorder = open_recorder(&c, &robot, &terrain, &[Sink::File(rrd.clone())]).unwrap();
     let report = tokio::time::timeout(
         Duration::from_secs(240),
         run_in_process(
@@ -24,13 +31,14 @@ async fn distributed_lockstep_matches_the_direct_loop() {
             Clock::Lockstep {
                 max_wait: Duration::from_millis(500),
             },
+            Some(recorder),
         ),
     )
     .await
     .expect("the lockstep run finished in time")
     .unwrap();
     let (report, logged) = report;
-    // The logger placeholder received every tick's messages.
+    // The logger received every tick's messages.
     for stream in [
         hwlv_protocol::Stream::PlantSensors,
         hwlv_protocol::Stream::PlantTruth,
@@ -46,7 +54,14 @@ async fn distributed_lockstep_matches_the_direct_loop() {
         );
     }
     assert!(logged.of(hwlv_protocol::Stream::PlannerStatus) >= report.ticks / 20);
-    assert_eq!(logged.refused, 0);
+    assert_eq!((logged.refused, logged.dropped), (0, 0));
+    // The recording has every tick, and what the logger received per stream.
+    let rec = hwlv_viewer::inspect(&rrd, false).unwrap();
+    assert!(rec.complete);
+    let layout = hwlv_viewer::Layout::new(robot);
+    assert_eq!(rec.entities[&layout.chassis()].rows, report.ticks);
+    assert_eq!(rec.received, logged.received);
+    std::fs::remove_dir_all(&dir).ok();
     assert_eq!(
         report.missed_ticks, 0,
         "lockstep must not miss ticks on loopback"
@@ -80,7 +95,7 @@ async fn a_short_realtime_run_keeps_wall_clock_pace() {
     let seconds = 2.0;
     let (report, logged) = tokio::time::timeout(
         Duration::from_secs(60),
-        run_in_process(&c, &terrain, seconds, Clock::Realtime),
+        run_in_process(&c, &terrain, seconds, Clock::Realtime, None),
     )
     .await
     .expect("the realtime run finished in time")

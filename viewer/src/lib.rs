@@ -1,9 +1,20 @@
 //! Rerun entity layout of the hwlv robot, message-to-archetype conversion and recording inspection.
 //!
-//! This first part is the entity layout: one function per entity, so that the logger, the
-//! blueprint and `hwlv inspect` name every entity the same way. The rerun conversion and the
-//! recording reader build on it.
+//! The logger hands every message to a [`Recorder`], which writes it under the entity the
+//! [`Layout`] names, with the shapes of a [`RobotScene`]; [`inspect`] reads a recording back
+//! through the Rerun SDK's decoder.
 
+mod inspect;
 mod layout;
+mod record;
+mod scene;
 
+pub use inspect::{
+    inspect, EntityRows, InspectError, Inspection, LegPeaks, PhaseLine, RERUN_VERSION,
+};
 pub use layout::{all_entity_paths, EntityPath, Layout, FORCE_PLOT_AXES};
+pub use record::{
+    RecordError, Recorder, RecorderOptions, Sink, APP_ID, DEFAULT_VIEWER_URL, RECEIVED_PREFIX,
+    REFUSED_ENTITY, SIM_TIME_TIMELINE, TICK_TIMELINE,
+};
+pub use scene::{RobotScene, TerrainBox, WheelVisual, CAPSULE_LINKS};

@@ -11,7 +11,8 @@ use serde_json::json;
 use hwlv_sim::{Config, Terrain};
 
 use super::{bad_input, load_config, Cli, CliError};
-use crate::distributed::{run_direct, run_in_process, Clock, LoggerCounts, RunReport};
+use crate::distributed::{run_direct, run_in_process, Clock, RunReport};
+use crate::logger::{open_recorder, LoggerCounts};
 
 #[derive(Debug, Args)]
 pub struct ClimbArgs {
@@ -24,6 +25,42 @@ pub struct ClimbArgs {
     /// Print one JSON object instead of the report.
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub record: RecordArgs,
+}
+
+/// Where the logger's Rerun recording goes.
+#[derive(Clone, Debug, Args)]
+pub struct RecordArgs {
+    /// Write the recording to this .rrd file (open it with `rerun FILE`).
+    #[arg(long, value_name = "FILE", default_value = "climb.rrd")]
+    pub out: std::path::PathBuf,
+    /// Write no file (with `--connect`, stream only).
+    #[arg(long, conflicts_with = "out")]
+    pub no_file: bool,
+    /// Stream the recording live to a running viewer (default address
+    /// rerun+http://127.0.0.1:9876/proxy, where `rerun` listens), besides the file.
+    #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = hwlv_viewer::DEFAULT_VIEWER_URL)]
+    pub connect: Option<String>,
+}
+
+impl RecordArgs {
+    /// The sinks these flags ask for.
+    pub fn sinks(&self) -> Vec<hwlv_viewer::Sink> {
+        let mut sinks = Vec::new();
+        if !self.no_file {
+            sinks.push(hwlv_viewer::Sink::File(self.out.clone()));
+        }
+        if let Some(url) = &self.connect {
+            sinks.push(hwlv_viewer::Sink::Viewer(url.clone()));
+        }
+        sinks
+    }
+
+    /// The file written, if any.
+    pub fn file(&self) -> Option<&std::path::Path> {
+        (!self.no_file).then_some(self.out.as_path())
+    }
 }
 
 /// The run the plant makes: the terrain, how long, and its clock.
@@ -123,13 +160,30 @@ pub fn run(cli: &Cli, args: &ClimbArgs, out: &mut dyn Write) -> Result<(), CliEr
     let terrain = sc.terrain(&config)?;
     if args.direct {
         let report = run_direct(&config, &terrain, sc.seconds, 0.0)?.report;
-        return print_report(out, &report, None, None, sc.height(&config), args.json);
+        return print_report(
+            out,
+            &report,
+            None,
+            None,
+            sc.height(&config),
+            args.json,
+            None,
+        );
     }
+    let robot = hwlv_protocol::RobotId::new(config.robot.id.clone()).map_err(bad_input)?;
+    let sinks = args.record.sinks();
+    // A path that cannot be written is an error before anything starts.
+    let recorder = if sinks.is_empty() {
+        None
+    } else {
+        Some(open_recorder(&config, &robot, &terrain, &sinks).map_err(bad_input)?)
+    };
     let (report, logged) = runtime()?.block_on(run_in_process(
         &config,
         &terrain,
         sc.seconds,
         sc.clock.clock(sc.max_wait_ms),
+        recorder,
     ))?;
     print_report(
         out,
@@ -138,6 +192,7 @@ pub fn run(cli: &Cli, args: &ClimbArgs, out: &mut dyn Write) -> Result<(), CliEr
         Some(sc.clock),
         sc.height(&config),
         args.json,
+        args.record.file(),
     )
 }
 
@@ -150,6 +205,7 @@ pub fn print_report(
     clock: Option<ClockArg>,
     height: f64,
     json: bool,
+    recording: Option<&std::path::Path>,
 ) -> Result<(), CliError> {
     let reason = report.failure(height > 0.0);
     let m = &report.metrics;
@@ -181,7 +237,8 @@ pub fn print_report(
                 "clock": clock.map_or("direct".to_string(), |c| format!("{c:?}").to_lowercase()),
                 "ticks": report.ticks,
                 "missed_ticks": report.missed_ticks,
-                "logger": logged.map(|l| json!({"received": l.received, "refused": l.refused})),
+                "logger": logged.map(|l| json!({"received": l.received, "refused": l.refused, "dropped": l.dropped})),
+                "recording": recording.map(|p| p.display().to_string()),
                 "phases": phases,
                 "reason": reason,
             })
@@ -206,9 +263,18 @@ pub fn print_report(
             let streams: Vec<String> = l.received.iter().map(|(k, n)| format!("{k} {n}")).collect();
             writeln!(
                 out,
-                "The logger received: {}; refused {}.",
+                "The logger received: {}; refused {}, dropped {} (stale or duplicate).",
                 streams.join(", "),
-                l.refused
+                l.refused,
+                l.dropped
+            )?;
+        }
+        if let Some(p) = recording {
+            writeln!(
+                out,
+                "Recording: {} (open it with `rerun {}`).",
+                p.display(),
+                p.display()
             )?;
         }
         writeln!(

@@ -2,6 +2,7 @@
 
 mod climb;
 mod config_cmd;
+mod inspect;
 mod plan;
 mod service;
 pub mod sim_cmd;
@@ -39,6 +40,9 @@ pub enum Command {
     Service(service::ServiceArgs),
     /// Run the plant alone (servos holding the nominal posture) and report its figures.
     Sim(sim_cmd::SimArgs),
+    /// Summarise a Rerun recording (.rrd) of a climb: duration, entities and rows, phases, least
+    /// MoS, peak forces, what the logger received.
+    Inspect(inspect::InspectArgs),
     /// Print or check configurations.
     #[command(subcommand)]
     Config(config_cmd::ConfigCommand),
@@ -83,6 +87,7 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
         Command::Sim(args) => sim_cmd::run(cli, args, out),
         Command::Climb(args) => climb::run(cli, args, out),
         Command::Service(args) => service::run(cli, args, out),
+        Command::Inspect(args) => inspect::run(args, out),
         Command::Bench(args) => crate::bench::run(&load_config(cli)?, args, out),
     }
 }

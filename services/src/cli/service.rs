@@ -3,7 +3,9 @@
 //! share `CommonArgs`); the plant also takes the run's scenario.
 //!
 //! The plant runs the scenario and exits with its report (status 1 when the climb fails). The
-//! other services run until SIGINT or SIGTERM; the logger then prints what it counted.
+//! other services run until SIGINT or SIGTERM; the logger then closes its recording (`--out`,
+//! `--viewer`) and prints what it counted. The logger takes the scenario flags too, to draw the
+//! terrain.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -19,6 +21,7 @@ use super::{bad_input, load_config, Cli, CliError};
 use crate::distributed::{
     run_plant, start_leg_control, start_logger, start_planner, start_sensing,
 };
+use crate::logger::{open_recorder, Logger};
 use crate::net::peer_config;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -62,6 +65,13 @@ pub struct ServiceArgs {
     /// Print one JSON object at the end (the plant's report, the logger's counts).
     #[arg(long)]
     pub json: bool,
+    /// Logger: write the Rerun recording to this .rrd file.
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+    /// Logger: stream the recording live to a running viewer (default address
+    /// rerun+http://127.0.0.1:9876/proxy).
+    #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = hwlv_viewer::DEFAULT_VIEWER_URL)]
+    pub viewer: Option<String>,
 }
 
 /// The zenoh configuration of one service: a file, or a peer with multicast scouting off on
@@ -107,7 +117,25 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
     let robot = proto::RobotId::new(config.robot.id.clone()).map_err(bad_input)?;
     let zc = zenoh_config(&args.common)?;
     let terrain = match args.service {
-        ServiceName::Plant => Some(args.scenario.terrain(&config)?),
+        ServiceName::Plant | ServiceName::Logger => Some(args.scenario.terrain(&config)?),
+        _ => None,
+    };
+    let mut sinks = Vec::new();
+    if let Some(p) = &args.out {
+        sinks.push(hwlv_viewer::Sink::File(p.clone()));
+    }
+    if let Some(u) = &args.viewer {
+        sinks.push(hwlv_viewer::Sink::Viewer(u.clone()));
+    }
+    if !sinks.is_empty() && args.service != ServiceName::Logger {
+        return Err(bad_input(anyhow!(
+            "--out and --viewer are flags of the logger, not of the {:?} service",
+            args.service
+        )));
+    }
+    // The logger opens its file before it joins the network: a bad path is an error at once.
+    let recorder = match (&terrain, sinks.is_empty()) {
+        (Some(t), false) => Some(open_recorder(&config, &robot, t, &sinks).map_err(bad_input)?),
         _ => None,
     };
     let rt = runtime()?;
@@ -135,24 +163,30 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
                     Some(sc.clock),
                     sc.height(&config),
                     args.json,
+                    None,
                 )
             }
             ServiceName::Logger => {
-                let task = start_logger(&session, &robot, stop_rx).await?;
+                let task = start_logger(&session, Logger::new(robot.clone(), recorder), stop_rx)
+                    .await?;
                 shutdown_signal().await?;
                 let _ = stop_tx.send(true);
-                let counts = task.await.map_err(|e| anyhow!("the logger task: {e}"))?;
+                let counts = task.await.map_err(|e| anyhow!("the logger task: {e}"))??;
                 if args.json {
                     writeln!(
                         out,
                         "{}",
-                        json!({"received": counts.received, "refused": counts.refused})
+                        json!({"received": counts.received, "refused": counts.refused, "dropped": counts.dropped, "recording": args.out})
                     )?;
                 } else {
                     for (k, n) in &counts.received {
                         writeln!(out, "{k}: {n}")?;
                     }
                     writeln!(out, "refused: {}", counts.refused)?;
+                    writeln!(out, "dropped (stale or duplicate): {}", counts.dropped)?;
+                    if let Some(p) = &args.out {
+                        writeln!(out, "recording: {}", p.display())?;
+                    }
                 }
                 Ok(())
             }

@@ -1,0 +1,265 @@
+//! The logger core: every payload under `hwlv/<robot>/**` is decoded, checked (this protocol,
+//! this robot, the kind its key carries, fresh by sequence number per stream), counted per
+//! stream, and handed to the Rerun [`Recorder`]. The shell in `distributed` feeds it from one
+//! zenoh subscriber.
+//!
+//! Writing is batched: every `logger.batch_ticks` ticks of ground truth the recorder sends its
+//! columns and the counts so far, and waits until the file has them. A SIGKILL loses at most
+//! that batch; SIGINT and SIGTERM flush and close the file.
+
+use std::collections::BTreeMap;
+
+use hwlv_protocol as proto;
+use hwlv_sim::{Config, Terrain, WheelShape};
+use hwlv_viewer::{
+    Layout, RecordError, Recorder, RecorderOptions, RobotScene, Sink, TerrainBox, WheelVisual,
+};
+
+/// What the logger received per stream: messages accepted for this robot, payloads it refused
+/// (not a frame of this protocol version, another robot, or a kind its key does not carry),
+/// and messages dropped as stale or duplicate.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct LoggerCounts {
+    pub received: BTreeMap<String, u64>,
+    pub refused: u64,
+    pub dropped: u64,
+}
+
+impl LoggerCounts {
+    /// Messages received on one stream.
+    pub fn of(&self, stream: proto::Stream) -> u64 {
+        self.received.get(stream.suffix()).copied().unwrap_or(0)
+    }
+}
+
+/// The robot's shapes for the recording, from the robot model (the geometry's one place).
+pub fn robot_scene(config: &Config) -> RobotScene {
+    let model = hwlv_sim::RobotModel::from_config(config);
+    let q0 = model.nominal_angles();
+    let link_segments_m = hwlv_sim::LegId::ALL.map(|leg| {
+        let j = model.leg_joints(leg, &q0[leg.index()]);
+        // The shank is drawn to the prismatic joint (it carries the sensor's torsion arm); the
+        // sensor link is the slider, from there to the ankle.
+        let v = |from: &nalgebra::Point3<f64>, to: &nalgebra::Point3<f64>| {
+            let d = to - from;
+            [d.x, d.y, d.z]
+        };
+        [
+            v(&j.hip, &j.frame2),
+            v(&j.frame2, &j.knee),
+            v(&j.knee, &j.slider_top),
+            v(&j.slider_top, &j.ankle),
+        ]
+    });
+    let h = model.chassis_size_m / 2.0;
+    RobotScene {
+        chassis_half_m: [h.x, h.y, h.z],
+        link_radius_m: config.sim.link_radius_m,
+        link_segments_m,
+        wheel: match config.wheel.shape {
+            WheelShape::Cylinder => WheelVisual::Cylinder {
+                radius_m: model.wheel_radius_m,
+                width_m: model.wheel_width_m,
+            },
+            WheelShape::Ball => WheelVisual::Ball {
+                radius_m: model.wheel_radius_m,
+            },
+        },
+    }
+}
+
+/// The terrain as boxes: the ground slab and each step.
+pub fn terrain_boxes(terrain: &Terrain) -> Vec<TerrainBox> {
+    let [gx, gy] = terrain.ground_size_m;
+    let t = hwlv_sim::terrain::GROUND_THICKNESS_M;
+    let mut out = vec![TerrainBox {
+        centre_m: [0.0, 0.0, -t / 2.0],
+        half_size_m: [gx / 2.0, gy / 2.0, t / 2.0],
+    }];
+    for s in &terrain.steps {
+        out.push(TerrainBox {
+            centre_m: [s.start_x_m + s.length_m / 2.0, 0.0, s.height_m / 2.0],
+            half_size_m: [s.length_m / 2.0, gy / 2.0, s.height_m / 2.0],
+        });
+    }
+    out
+}
+
+/// Opens a recording of `config`'s robot on `terrain` into `sinks`, with its static scene.
+pub fn open_recorder(
+    config: &Config,
+    robot: &proto::RobotId,
+    terrain: &Terrain,
+    sinks: &[Sink],
+) -> Result<Recorder, RecordError> {
+    let recorder = Recorder::new(
+        sinks,
+        Layout::new(robot.clone()),
+        RecorderOptions {
+            tick_ns: (config.sim.time_step_s * 1e9).round() as u64,
+            scene_every_ticks: config.logger.scene_every_ticks,
+            batch_ticks: config.logger.batch_ticks,
+            force_arrow_m_per_n: config.logger.force_arrow_m_per_n,
+        },
+    )?;
+    recorder.log_scene(&robot_scene(config), &terrain_boxes(terrain))?;
+    Ok(recorder)
+}
+
+/// The logger core.
+pub struct Logger {
+    robot: proto::RobotId,
+    filters: [proto::SeqFilter; 6],
+    counts: LoggerCounts,
+    recorder: Option<Recorder>,
+    /// The first write error; recording stops there, counting goes on.
+    error: Option<RecordError>,
+    last_sim_time_ns: u64,
+}
+
+impl Logger {
+    /// A logger that counts, and records when given a recorder.
+    pub fn new(robot: proto::RobotId, recorder: Option<Recorder>) -> Logger {
+        Logger {
+            robot,
+            filters: Default::default(),
+            counts: LoggerCounts::default(),
+            recorder,
+            error: None,
+            last_sim_time_ns: 0,
+        }
+    }
+
+    /// The robot it records.
+    pub fn robot(&self) -> &proto::RobotId {
+        &self.robot
+    }
+
+    /// What was counted so far.
+    pub fn counts(&self) -> &LoggerCounts {
+        &self.counts
+    }
+
+    /// One payload received on `key`. Keys of the robot that are no stream of the protocol
+    /// (liveliness tokens, say) are ignored.
+    pub fn on_payload(&mut self, key: &str, bytes: &[u8]) {
+        let Some(i) = proto::Stream::ALL
+            .iter()
+            .position(|s| key.ends_with(s.suffix()))
+        else {
+            return;
+        };
+        let stream = proto::Stream::ALL[i];
+        let msg = match proto::decode(bytes) {
+            Ok(m) if m.header().robot == self.robot && m.kind() == stream.kind() => m,
+            _ => {
+                self.counts.refused += 1;
+                return;
+            }
+        };
+        if !self.filters[i].accept(msg.header()).is_accepted() {
+            self.counts.dropped += 1;
+            return;
+        }
+        *self
+            .counts
+            .received
+            .entry(stream.suffix().to_string())
+            .or_default() += 1;
+        self.last_sim_time_ns = self.last_sim_time_ns.max(msg.header().sim_time_ns);
+        if self.error.is_some() {
+            return;
+        }
+        if let Err(e) = self.record(&msg) {
+            self.error = Some(e);
+        }
+    }
+
+    fn record(&mut self, msg: &proto::Message) -> Result<(), RecordError> {
+        let Some(rec) = self.recorder.as_mut() else {
+            return Ok(());
+        };
+        match msg {
+            proto::Message::GroundTruth(t) => {
+                rec.truth(t);
+                if rec.batch_full() {
+                    rec.counts(
+                        self.last_sim_time_ns,
+                        &self.counts.received,
+                        self.counts.refused + self.counts.dropped,
+                    )?;
+                    rec.flush()?;
+                }
+            }
+            proto::Message::SensorReadings(r) => rec.readings(r),
+            proto::Message::SensingState(s) => rec.sensing(s),
+            proto::Message::PlannerStatus(s) => rec.status(s)?,
+            // Joint targets and leg commands are counted; the plots show their effects.
+            proto::Message::JointTargets(_) | proto::Message::LegCommands(_) => {}
+        }
+        Ok(())
+    }
+
+    /// Writes the final counts, flushes and closes the recording. Returns the counts, or the
+    /// first write error.
+    pub fn finish(mut self) -> Result<LoggerCounts, RecordError> {
+        if let Some(e) = self.error.take() {
+            return Err(e);
+        }
+        if let Some(mut rec) = self.recorder.take() {
+            rec.counts(
+                self.last_sim_time_ns,
+                &self.counts.received,
+                self.counts.refused + self.counts.dropped,
+            )?;
+            rec.finish()?;
+        }
+        Ok(self.counts)
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn header(seq: u64) -> proto::Header {
+        proto::Header {
+            robot: proto::RobotId::new("hwlv1").unwrap(),
+            seq,
+            sim_time_ns: seq * 1_000_000,
+        }
+    }
+
+    #[test]
+    fn counts_refuses_and_drops() {
+        let robot = proto::RobotId::new("hwlv1").unwrap();
+        let mut logger = Logger::new(robot.clone(), None);
+        let status = |seq| {
+            proto::encode(&proto::Message::PlannerStatus(proto::PlannerStatus {
+                header: header(seq),
+                phase: proto::Phase::Driving,
+                lifted_leg: None,
+                legs_climbed: 0,
+                support_polygon_m: vec![],
+                target_cop_m: None,
+                measured_cop_m: None,
+                mos_m: None,
+                event: None,
+            }))
+        };
+        let key = proto::Stream::PlannerStatus.key(&robot);
+        logger.on_payload(&key, &status(1));
+        logger.on_payload(&key, &status(2));
+        logger.on_payload(&key, &status(2)); // duplicate
+        logger.on_payload(&key, &status(1)); // stale
+        logger.on_payload(&key, b"not a frame");
+        // A status on the truth key is not what that key carries.
+        logger.on_payload(&proto::Stream::PlantTruth.key(&robot), &status(3));
+        logger.on_payload("hwlv/hwlv1/alive/planner", b"");
+        let c = logger.finish().unwrap();
+        assert_eq!(c.of(proto::Stream::PlannerStatus), 2);
+        assert_eq!(c.dropped, 2);
+        assert_eq!(c.refused, 2);
+    }
+}

@@ -1,0 +1,111 @@
+//! The logger core recording a short run of the cores (no transport), read back through the
+//! Rerun SDK: every entity of the layout is there, the chassis pose has a row per tick, the MoS
+//! series is exactly what the planner published, and the phase log has every change.
+#![allow(clippy::unwrap_used)]
+
+use hwlv_protocol as proto;
+use hwlv_services::leg_control::LegControl;
+use hwlv_services::logger::{open_recorder, Logger};
+use hwlv_services::planner::GaitPlanner;
+use hwlv_services::sensing::Sensing;
+use hwlv_sim::{Config, Plant, Terrain};
+use hwlv_viewer::{all_entity_paths, inspect, Layout, Sink};
+
+#[test]
+fn a_recorded_run_reads_back_tick_for_tick() {
+    let c = Config::default();
+    // A step 0.2 m ahead of the front wheels: detected within the run.
+    let model = hwlv_sim::RobotModel::from_config(&c);
+    let front = model.nominal_ankles()[0].x + model.wheel_radius_m;
+    let terrain = Terrain::with_step(c.terrain.ground_size_m, front + 0.2, 0.08, 2.0);
+    let robot = proto::RobotId::new(c.robot.id.clone()).unwrap();
+    let dir = std::env::temp_dir().join(format!("hwlv-recording-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("run.rrd");
+    let recorder = open_recorder(&c, &robot, &terrain, &[Sink::File(path.clone())]).unwrap();
+    let mut logger = Logger::new(robot.clone(), Some(recorder));
+    let mut feed = |stream: proto::Stream, msg: proto::Message| {
+        logger.on_payload(&stream.key(&robot), &proto::encode(&msg));
+    };
+
+    let mut plant = Plant::new(&c, &terrain).unwrap();
+    let mut sensing = Sensing::new(&c);
+    let mut planner = GaitPlanner::new(&c).unwrap();
+    let mut control = LegControl::new(&c);
+    let dt = c.sim.time_step_s;
+    let ticks = 9000u64;
+    let mut published_mos = Vec::new();
+    let mut changes = 0usize;
+    let mut last = None;
+    for _ in 0..ticks {
+        let readings = plant.sensors();
+        let s = sensing.step(&readings);
+        let (cmds, status) = planner.step(&s);
+        let t = control.step(&s, &cmds, dt);
+        plant.set_targets(&t.legs);
+        plant.step();
+        if let Some(m) = status.mos_m {
+            published_mos.push((status.header.sim_time_ns as f64 * 1e-9, m));
+        }
+        if last != Some((status.phase, status.lifted_leg)) || status.event.is_some() {
+            changes += 1;
+        }
+        last = Some((status.phase, status.lifted_leg));
+        feed(
+            proto::Stream::PlantSensors,
+            proto::Message::SensorReadings(readings),
+        );
+        feed(proto::Stream::SensingState, proto::Message::SensingState(s));
+        feed(
+            proto::Stream::LegCommands,
+            proto::Message::LegCommands(cmds),
+        );
+        feed(
+            proto::Stream::PlannerStatus,
+            proto::Message::PlannerStatus(status),
+        );
+        feed(proto::Stream::JointTargets, proto::Message::JointTargets(t));
+        feed(
+            proto::Stream::PlantTruth,
+            proto::Message::GroundTruth(plant.truth()),
+        );
+    }
+    let counts = logger.finish().unwrap();
+    assert_eq!(counts.of(proto::Stream::PlantTruth), ticks);
+    assert_eq!((counts.refused, counts.dropped), (0, 0));
+
+    let i = inspect(&path, false).unwrap();
+    assert!(i.complete);
+    for entity in all_entity_paths(&Layout::new(robot.clone())) {
+        let rows = i.entities.get(&entity);
+        assert!(
+            rows.is_some_and(|r| r.rows + r.static_rows > 0),
+            "{entity} missing: {:?}",
+            i.entities.keys().collect::<Vec<_>>()
+        );
+    }
+    let layout = Layout::new(robot.clone());
+    assert_eq!(i.entities[&layout.chassis()].rows, ticks);
+    assert_eq!(
+        i.entities[&layout.link(proto::LegId::Leg2, proto::Link::Wheel)].rows,
+        ticks / u64::from(c.logger.scene_every_ticks)
+    );
+    // Readings of tick 0 come before the first step, the truth of the last tick after it.
+    assert_eq!((i.first_tick, i.last_tick), (0, ticks as i64));
+    assert!(!published_mos.is_empty());
+    assert_eq!(
+        i.mos_series, published_mos,
+        "the MoS series is what the planner published"
+    );
+    assert_eq!(i.phases.len(), changes);
+    assert!(
+        i.phases.iter().any(|p| p.text.contains("step_detected")),
+        "{:?}",
+        i.phases
+    );
+    assert_eq!(i.received.get("plant/truth"), Some(&ticks));
+    // The sensed F_z of a loaded wheel carries about a quarter of the weight.
+    let fz = i.peak_forces["leg1"].fz_max_n;
+    assert!(fz > 5.0 && fz < 60.0, "{fz}");
+    std::fs::remove_dir_all(&dir).ok();
+}

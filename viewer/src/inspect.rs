@@ -1,0 +1,398 @@
+//! Reading a recording back through the Rerun SDK's own decoder: its duration, entities and
+//! their rows, the phases, the least MoS, the peak forces per leg and what the logger received.
+
+use std::collections::BTreeMap;
+use std::io::{BufReader, Read};
+use std::path::{Path, PathBuf};
+
+use rerun::external::re_log_encoding::{self, rrd::CodecError};
+use rerun::external::re_log_types::{LogMsg, StoreKind};
+use rerun::log::Chunk;
+use serde::Serialize;
+
+use crate::record::{RECEIVED_PREFIX, REFUSED_ENTITY, SIM_TIME_TIMELINE, TICK_TIMELINE};
+
+/// The Rerun version this crate writes and reads: recordings of another minor version are
+/// refused (the viewer that opens them is `pip install rerun-sdk==0.36.3`).
+pub const RERUN_VERSION: (u8, u8) = (0, 36);
+
+/// Why a file could not be inspected.
+#[derive(Debug, thiserror::Error)]
+pub enum InspectError {
+    #[error("`{path}`: cannot read the file: {reason}")]
+    Io { path: PathBuf, reason: String },
+    #[error("`{path}` is not a Rerun recording (.rrd): {reason}")]
+    NotAnRrd { path: PathBuf, reason: String },
+    #[error(
+        "`{path}` was written by Rerun {found}; hwlv reads Rerun {}.{} recordings",
+        RERUN_VERSION.0,
+        RERUN_VERSION.1
+    )]
+    Version { path: PathBuf, found: String },
+    #[error("`{path}` is damaged after byte {at_byte} of {len}: {reason}")]
+    Corrupt {
+        path: PathBuf,
+        at_byte: u64,
+        len: u64,
+        reason: String,
+    },
+    #[error(
+        "`{path}` is truncated: it ends inside a message, after byte {at_byte} of {len} (a copy \
+         cut short, or a writer killed mid-write); `--partial` reads what comes before"
+    )]
+    Truncated {
+        path: PathBuf,
+        at_byte: u64,
+        len: u64,
+    },
+    #[error("`{path}` holds no hwlv recording (no data of application `hwlv`)")]
+    Empty { path: PathBuf },
+}
+
+/// Rows of one entity.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct EntityRows {
+    /// Rows on the `tick` timeline.
+    pub rows: u64,
+    /// Static rows (shapes, names).
+    pub static_rows: u64,
+}
+
+/// One line of the phase log.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct PhaseLine {
+    pub t_s: f64,
+    pub text: String,
+}
+
+/// Peak sensed forces of one leg, N.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct LegPeaks {
+    pub fx_min_n: f64,
+    pub fx_max_n: f64,
+    pub fz_min_n: f64,
+    pub fz_max_n: f64,
+}
+
+/// What a recording holds.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Inspection {
+    pub path: PathBuf,
+    pub bytes: u64,
+    /// The Rerun version that wrote it.
+    pub rerun_version: String,
+    /// The writer closed it (its footer is there); a recording cut short by a crash is still
+    /// readable up to its last complete message, with `complete: false`.
+    pub complete: bool,
+    /// Sim time from the first to the last row, s.
+    pub duration_s: f64,
+    /// Ticks from the first to the last row.
+    pub first_tick: i64,
+    pub last_tick: i64,
+    pub entities: BTreeMap<String, EntityRows>,
+    pub phases: Vec<PhaseLine>,
+    /// The least MoS the planner published, m.
+    pub min_mos_m: Option<f64>,
+    /// The MoS series the planner published (sim time s, m), in order.
+    #[serde(skip)]
+    pub mos_series: Vec<(f64, f64)>,
+    /// Per leg (entity name `leg1`…), from the `fx` and `fz` plots.
+    pub peak_forces: BTreeMap<String, LegPeaks>,
+    /// What the logger received per stream (its last count).
+    pub received: BTreeMap<String, u64>,
+    /// Payloads the logger refused (its last count).
+    pub refused: u64,
+}
+
+/// The last value of each scalar series, by time, and the full series of a few.
+#[derive(Default)]
+struct Reader {
+    entities: BTreeMap<String, EntityRows>,
+    first_tick: Option<i64>,
+    last_tick: Option<i64>,
+    first_s: Option<f64>,
+    last_s: Option<f64>,
+    phases: Vec<PhaseLine>,
+    mos: Vec<(f64, f64)>,
+    peaks: BTreeMap<String, LegPeaks>,
+    /// (tick, value) of the latest count per stream.
+    received: BTreeMap<String, (i64, u64)>,
+    refused: (i64, u64),
+    version: Option<String>,
+    saw_hwlv: bool,
+}
+
+fn scalar_component() -> rerun::ComponentIdentifier {
+    rerun::Scalars::descriptor_scalars().component
+}
+
+fn text_component() -> rerun::ComponentIdentifier {
+    rerun::TextLog::descriptor_text().component
+}
+
+impl Reader {
+    fn chunk(&mut self, chunk: &Chunk) {
+        let path = chunk.entity_path().to_string();
+        let path = path.trim_start_matches('/').to_string();
+        let rows = chunk.num_rows() as u64;
+        let entry = self.entities.entry(path.clone()).or_default();
+        if chunk.is_static() {
+            entry.static_rows += rows;
+            return;
+        }
+        let tick_name = rerun::TimelineName::from_static_str(TICK_TIMELINE);
+        let time_name = rerun::TimelineName::from_static_str(SIM_TIME_TIMELINE);
+        let ticks: Vec<i64> = chunk
+            .timelines()
+            .get(&tick_name)
+            .map(|c| c.times_raw().to_vec())
+            .unwrap_or_default();
+        if ticks.is_empty() {
+            return;
+        }
+        entry.rows += rows;
+        let secs: Vec<f64> = chunk
+            .timelines()
+            .get(&time_name)
+            .map(|c| c.times_raw().iter().map(|ns| *ns as f64 * 1e-9).collect())
+            .unwrap_or_default();
+        for t in &ticks {
+            self.first_tick = Some(self.first_tick.map_or(*t, |f| f.min(*t)));
+            self.last_tick = Some(self.last_tick.map_or(*t, |l| l.max(*t)));
+        }
+        for s in &secs {
+            self.first_s = Some(self.first_s.map_or(*s, |f| f.min(*s)));
+            self.last_s = Some(self.last_s.map_or(*s, |l| l.max(*s)));
+        }
+        let scalars = || -> Vec<f64> {
+            chunk
+                .iter_slices::<f64>(scalar_component())
+                .map(|s| s.first().copied().unwrap_or(f64::NAN))
+                .collect()
+        };
+        let parts: Vec<&str> = path.split('/').collect();
+        match parts.as_slice() {
+            ["plots", _, "mos"] => {
+                for (s, v) in secs.iter().zip(scalars()) {
+                    self.mos.push((*s, v));
+                }
+            }
+            ["plots", _, "forces", leg, axis] => {
+                let p = self.peaks.entry((*leg).to_string()).or_insert(LegPeaks {
+                    fx_min_n: f64::INFINITY,
+                    fx_max_n: f64::NEG_INFINITY,
+                    fz_min_n: f64::INFINITY,
+                    fz_max_n: f64::NEG_INFINITY,
+                });
+                for v in scalars() {
+                    let (lo, hi) = if *axis == "fx" {
+                        (&mut p.fx_min_n, &mut p.fx_max_n)
+                    } else {
+                        (&mut p.fz_min_n, &mut p.fz_max_n)
+                    };
+                    *lo = lo.min(v);
+                    *hi = hi.max(v);
+                }
+            }
+            ["events", _] => {
+                for (s, text) in secs
+                    .iter()
+                    .zip(chunk.iter_slices::<String>(text_component()))
+                {
+                    for t in text {
+                        self.phases.push(PhaseLine {
+                            t_s: *s,
+                            text: t.to_string(),
+                        });
+                    }
+                }
+            }
+            _ if path.starts_with(RECEIVED_PREFIX) => {
+                let stream = path[RECEIVED_PREFIX.len()..].trim_start_matches('/');
+                for (t, v) in ticks.iter().zip(scalars()) {
+                    let e = self
+                        .received
+                        .entry(stream.to_string())
+                        .or_insert((i64::MIN, 0));
+                    if *t >= e.0 {
+                        *e = (*t, v as u64);
+                    }
+                }
+            }
+            _ if path == REFUSED_ENTITY => {
+                for (t, v) in ticks.iter().zip(scalars()) {
+                    if *t >= self.refused.0 {
+                        self.refused = (*t, v as u64);
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+}
+
+/// Reads `path` and summarises it. A file that ends inside a message is an error unless
+/// `allow_partial`; one that ends between messages without its footer (its writer was killed)
+/// is read, with `complete: false`.
+pub fn inspect(path: &Path, allow_partial: bool) -> Result<Inspection, InspectError> {
+    let file = std::fs::File::open(path).map_err(|e| InspectError::Io {
+        path: path.to_owned(),
+        reason: e.to_string(),
+    })?;
+    let len = file.metadata().map(|m| m.len()).unwrap_or(0);
+    let mut reader = BufReader::new(file);
+    check_header(path, &mut reader)?;
+    inspect_reader(path, reader, len, allow_partial)
+}
+
+/// The stream header: Rerun's magic bytes and the version that wrote the file (read with the
+/// SDK's own frame decoder, then the stream is decoded from its start).
+fn check_header(path: &Path, reader: &mut BufReader<std::fs::File>) -> Result<(), InspectError> {
+    use re_log_encoding::rrd::{CrateVersion, Decodable as _, StreamHeader};
+    use std::io::{Seek as _, SeekFrom};
+    let not_rrd = |reason: String| InspectError::NotAnRrd {
+        path: path.to_owned(),
+        reason,
+    };
+    let mut bytes = [0u8; StreamHeader::ENCODED_SIZE_BYTES];
+    reader.read_exact(&mut bytes).map_err(|_| {
+        not_rrd(format!(
+            "shorter than a stream header ({} bytes)",
+            StreamHeader::ENCODED_SIZE_BYTES
+        ))
+    })?;
+    let header = StreamHeader::from_rrd_bytes(&bytes).map_err(|e| not_rrd(e.to_string()))?;
+    if header.fourcc != re_log_encoding::rrd::RRD_FOURCC {
+        return Err(not_rrd(format!(
+            "it starts with {:?}, not Rerun's {:?}",
+            String::from_utf8_lossy(&header.fourcc),
+            String::from_utf8_lossy(&re_log_encoding::rrd::RRD_FOURCC)
+        )));
+    }
+    let version = CrateVersion::from_bytes(header.version);
+    if (version.major, version.minor) != RERUN_VERSION {
+        return Err(InspectError::Version {
+            path: path.to_owned(),
+            found: version.to_string(),
+        });
+    }
+    reader
+        .seek(SeekFrom::Start(0))
+        .map_err(|e| InspectError::Io {
+            path: path.to_owned(),
+            reason: e.to_string(),
+        })
+        .map(|_| ())
+}
+
+fn inspect_reader(
+    path: &Path,
+    reader: BufReader<impl Read>,
+    len: u64,
+    allow_partial: bool,
+) -> Result<Inspection, InspectError> {
+    let p = || path.to_owned();
+    let mut messages = re_log_encoding::DecoderApp::decode_eager(reader).map_err(|e| match e {
+        re_log_encoding::rrd::DecodeError::Codec(CodecError::IncompatibleRerunVersion {
+            file,
+            ..
+        }) => InspectError::Version {
+            path: p(),
+            found: file.to_string(),
+        },
+        other => InspectError::NotAnRrd {
+            path: p(),
+            reason: other.to_string(),
+        },
+    })?;
+    let mut r = Reader::default();
+    let mut recordings = std::collections::HashSet::new();
+    #[allow(clippy::while_let_on_iterator)] // the loop reads the decoder's position
+    while let Some(msg) = messages.next() {
+        let msg = msg.map_err(|e| InspectError::Corrupt {
+            path: p(),
+            at_byte: messages.num_bytes_processed(),
+            len,
+            reason: e.to_string(),
+        })?;
+        match &msg {
+            LogMsg::SetStoreInfo(info) => {
+                let info = &info.info;
+                if info.store_id.kind() == StoreKind::Recording
+                    && info.application_id().as_str() == crate::record::APP_ID
+                {
+                    recordings.insert(info.store_id.clone());
+                    r.saw_hwlv = true;
+                    if let Some(v) = &info.store_version {
+                        if (v.major, v.minor) != RERUN_VERSION {
+                            return Err(InspectError::Version {
+                                path: p(),
+                                found: v.to_string(),
+                            });
+                        }
+                        r.version = Some(v.to_string());
+                    }
+                }
+            }
+            LogMsg::ArrowMsg(store, arrow) => {
+                if !recordings.contains(store) {
+                    continue;
+                }
+                let chunk = Chunk::from_arrow_msg(arrow).map_err(|e| InspectError::Corrupt {
+                    path: p(),
+                    at_byte: messages.num_bytes_processed(),
+                    len,
+                    reason: e.to_string(),
+                })?;
+                r.chunk(&chunk);
+            }
+            LogMsg::BlueprintActivationCommand(_) => {}
+        }
+    }
+    if !r.saw_hwlv {
+        return Err(InspectError::Empty { path: p() });
+    }
+    let processed = messages.num_bytes_processed();
+    let complete = messages
+        .rrd_manifests()
+        .map(|m| !m.is_empty())
+        .unwrap_or(false);
+    if processed < len {
+        if complete {
+            return Err(InspectError::Corrupt {
+                path: p(),
+                at_byte: processed,
+                len,
+                reason: "trailing bytes after the recording's footer".into(),
+            });
+        }
+        if !allow_partial {
+            return Err(InspectError::Truncated {
+                path: p(),
+                at_byte: processed,
+                len,
+            });
+        }
+    }
+    r.mos.sort_by(|a, b| a.0.total_cmp(&b.0));
+    Ok(Inspection {
+        path: p(),
+        bytes: len,
+        rerun_version: r.version.unwrap_or_else(|| "unknown".into()),
+        complete,
+        duration_s: r.last_s.unwrap_or(0.0) - r.first_s.unwrap_or(0.0),
+        first_tick: r.first_tick.unwrap_or(0),
+        last_tick: r.last_tick.unwrap_or(0),
+        entities: r.entities,
+        phases: {
+            let mut ph = r.phases;
+            ph.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+            ph
+        },
+        min_mos_m: r.mos.iter().map(|m| m.1).reduce(f64::min),
+        mos_series: r.mos,
+        peak_forces: r.peaks,
+        received: r.received.into_iter().map(|(k, v)| (k, v.1)).collect(),
+        refused: r.refused.1,
+    })
+}
