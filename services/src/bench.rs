@@ -1,5 +1,5 @@
-//! `hwlv bench`: measures the planner's solvers, the leg kinematics and the wire codec on this
-//! machine, in one run, and prints medians and tails.
+//! `hwlv bench`: measures the planner's solvers, the leg kinematics, the wire codec, the logger
+//! and the plant on this machine, in one run, and prints medians and tails.
 //!
 //! Every case times single calls (`Instant` around each), except the sub-microsecond ones, which
 //! time batches and divide. Results are wall-clock on whatever else the machine is doing: compare
@@ -276,6 +276,51 @@ pub fn run_all(config: &Config, samples: usize) -> Result<Vec<CaseResult>, CliEr
     Ok(results)
 }
 
+/// The logger recording one tick of a real climb (its six messages decoded, checked, counted
+/// and written to an .rrd in the temporary directory, chunks and all): the time per tick and
+/// how many ticks a second it keeps up with.
+pub fn logger_case(config: &Config, ticks: usize) -> Result<CaseResult, CliError> {
+    use crate::distributed::run_direct_observed;
+    use crate::logger::{open_recorder, Logger};
+    let model = RobotModel::from_config(config);
+    let front = model.nominal_ankles()[0].x + model.wheel_radius_m;
+    let terrain =
+        hwlv_sim::Terrain::with_step(config.terrain.ground_size_m, front + 0.3, 0.12, 2.0);
+    let robot = proto::RobotId::new(config.robot.id.clone())?;
+    // The messages of the first `ticks + 50` ticks of the default climb, encoded.
+    let mut payloads: Vec<Vec<(String, Vec<u8>)>> = Vec::with_capacity(ticks + 50);
+    let seconds = (ticks + 50) as f64 * config.sim.time_step_s;
+    run_direct_observed(config, &terrain, seconds, 0.0, |tick| {
+        payloads.push(
+            tick.to_messages()
+                .iter()
+                .map(|(stream, msg)| (stream.key(&robot), proto::encode(msg)))
+                .collect(),
+        );
+    })?;
+    let path = std::env::temp_dir().join(format!("hwlv-bench-logger-{}.rrd", std::process::id()));
+    let sink = hwlv_viewer::Sink::File(path.clone());
+    let recorder = open_recorder(config, &robot, &terrain, &[sink])?;
+    let mut logger = Logger::new(robot, Some(recorder));
+    let mut next = payloads.iter();
+    let us = time_each(ticks, || {
+        if let Some(tick) = next.next() {
+            for (key, bytes) in tick {
+                logger.on_payload(key, bytes);
+            }
+        }
+    });
+    let counts = logger.finish()?;
+    std::fs::remove_file(&path).ok();
+    if counts.dropped + counts.refused > 0 {
+        return Err(anyhow::anyhow!("the logger refused or dropped messages: {counts:?}").into());
+    }
+    let mut r =
+        CaseResult::from_samples("logger: record one tick (6 messages) to an .rrd", us, None);
+    r.real_time_factor = Some(config.sim.time_step_s * 1e6 / r.mean_us);
+    Ok(r)
+}
+
 /// A plant sensor message with realistic values (the nominal standing posture).
 pub fn example_sensor_readings(config: &Config) -> Result<proto::Message, proto::RobotIdError> {
     let model = RobotModel::from_config(config);
@@ -308,7 +353,9 @@ pub fn run(config: &Config, args: &BenchArgs, out: &mut dyn Write) -> Result<(),
     let mut results = if args.plant_only {
         Vec::new()
     } else {
-        run_all(config, args.samples.max(10))?
+        let mut r = run_all(config, args.samples.max(10))?;
+        r.push(logger_case(config, (args.samples.max(10) * 2).max(2000))?);
+        r
     };
     results.extend(plant_cases(config, args.samples.max(10) * 5)?);
     let anchor = mujoco_anchor(&args.mujoco);

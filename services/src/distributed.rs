@@ -548,34 +548,39 @@ pub async fn run_plant(
     Ok(report)
 }
 
-/// Runs the five services over zenoh in one process, each with its own session (peer to peer
-/// on loopback), until the planner finishes or `seconds` of sim time pass, at the pace of
-/// `clock`. Returns the run and what the logger counted.
+/// Runs the services over zenoh in one process, each with its own session (peer to peer on
+/// loopback), until the planner finishes or `seconds` of sim time pass, at the pace of `clock`:
+/// five services, or four when `logger` is `None` (the plant then starts without a recorder
+/// after [`RECORDER_WAIT`]). Returns the run and what the logger counted (nothing without one).
 pub async fn run_in_process(
     config: &Config,
     terrain: &Terrain,
     seconds: f64,
     clock: Clock,
-    recorder: Option<hwlv_viewer::Recorder>,
+    logger: Option<Logger>,
 ) -> anyhow::Result<(RunReport, LoggerCounts)> {
     let robot = proto::RobotId::new(config.robot.id.clone())?;
-    let mut sessions = Vec::with_capacity(5);
-    for c in loopback_mesh(5)? {
+    let n = if logger.is_some() { 5 } else { 4 };
+    let mut sessions = Vec::with_capacity(n);
+    for c in loopback_mesh(n)? {
         sessions.push(
             zenoh::open(c)
                 .await
                 .map_err(|e| anyhow!("opening a zenoh session: {e}"))?,
         );
     }
-    let [plant_s, sensing_s, planner_s, control_s, logger_s]: [zenoh::Session; 5] =
-        sessions.try_into().map_err(|_| anyhow!("five sessions"))?;
+    let logger_s = if logger.is_some() {
+        sessions.pop()
+    } else {
+        None
+    };
+    let [plant_s, sensing_s, planner_s, control_s]: [zenoh::Session; 4] =
+        sessions.try_into().map_err(|_| anyhow!("four sessions"))?;
     let (stop_tx, stop_rx) = watch::channel(false);
-    let logger = start_logger(
-        &logger_s,
-        Logger::new(robot.clone(), recorder),
-        stop_rx.clone(),
-    )
-    .await?;
+    let logger = match (&logger_s, logger) {
+        (Some(s), Some(l)) => Some(start_logger(s, l, stop_rx.clone()).await?),
+        _ => None,
+    };
     let tasks = [
         start_sensing(&sensing_s, config, &robot, stop_rx.clone()).await?,
         start_planner(&planner_s, config, &robot, stop_rx.clone()).await?,
@@ -588,11 +593,17 @@ pub async fn run_in_process(
     for t in tasks {
         let _ = tokio::time::timeout(Duration::from_secs(2), t).await;
     }
-    let counts = tokio::time::timeout(Duration::from_secs(30), logger)
-        .await
-        .map_err(|_| anyhow!("the logger did not stop"))?
-        .map_err(|e| anyhow!("the logger task: {e}"))?;
-    for s in [plant_s, sensing_s, planner_s, control_s, logger_s] {
+    let counts = match logger {
+        Some(task) => tokio::time::timeout(Duration::from_secs(30), task)
+            .await
+            .map_err(|_| anyhow!("the logger did not stop"))?
+            .map_err(|e| anyhow!("the logger task: {e}"))?,
+        None => Ok(LoggerCounts::default()),
+    };
+    for s in [plant_s, sensing_s, planner_s, control_s]
+        .into_iter()
+        .chain(logger_s)
+    {
         s.close()
             .await
             .map_err(|e| anyhow!("closing a session: {e}"))
@@ -617,6 +628,44 @@ pub fn run_direct(
     seconds: f64,
     linger_s: f64,
 ) -> anyhow::Result<DirectRun> {
+    run_direct_observed(config, terrain, seconds, linger_s, |_| {})
+}
+
+/// Every message of one tick of the direct loop, as the services would publish them.
+pub struct TickMessages<'a> {
+    pub readings: &'a proto::SensorReadings,
+    pub sensing: &'a proto::SensingState,
+    pub commands: &'a proto::LegCommands,
+    pub status: &'a proto::PlannerStatus,
+    pub targets: &'a proto::JointTargets,
+    /// After the step.
+    pub truth: &'a proto::GroundTruth,
+}
+
+impl TickMessages<'_> {
+    /// The tick's messages in the order the loop makes them, each with its stream.
+    pub fn to_messages(&self) -> [(proto::Stream, proto::Message); 6] {
+        use proto::{Message as M, Stream as S};
+        [
+            (S::PlantSensors, M::SensorReadings(self.readings.clone())),
+            (S::SensingState, M::SensingState(self.sensing.clone())),
+            (S::LegCommands, M::LegCommands(self.commands.clone())),
+            (S::PlannerStatus, M::PlannerStatus(self.status.clone())),
+            (S::JointTargets, M::JointTargets(self.targets.clone())),
+            (S::PlantTruth, M::GroundTruth(self.truth.clone())),
+        ]
+    }
+}
+
+/// [`run_direct`], handing every tick's messages to `observe` (for recordings of the cores
+/// without transport, in tests and benchmarks).
+pub fn run_direct_observed(
+    config: &Config,
+    terrain: &Terrain,
+    seconds: f64,
+    linger_s: f64,
+    mut observe: impl FnMut(&TickMessages<'_>),
+) -> anyhow::Result<DirectRun> {
     let mut plant = Plant::new(config, terrain)?;
     let mut sensing = Sensing::new(config);
     let mut planner = GaitPlanner::new(config)?;
@@ -628,14 +677,24 @@ pub fn run_direct(
     let mut linger = (linger_s / dt).round() as u64;
     let wall = Instant::now();
     for _ in 0..steps {
-        let s = sensing.step(&plant.sensors());
+        let readings = plant.sensors();
+        let s = sensing.step(&readings);
         let (cmds, status) = planner.step(&s);
         report.record(&status);
         let t = control.step(&s, &cmds, dt);
         plant.set_targets(&t.legs);
         plant.step();
         report.ticks += 1;
-        observer.observe(status.phase, status.lifted_leg, &plant.truth());
+        let truth = plant.truth();
+        observer.observe(status.phase, status.lifted_leg, &truth);
+        observe(&TickMessages {
+            readings: &readings,
+            sensing: &s,
+            commands: &cmds,
+            status: &status,
+            targets: &t,
+            truth: &truth,
+        });
         if planner.finished() {
             if linger == 0 {
                 break;

@@ -1,7 +1,7 @@
 //! Each service as its own process (`hwlv service ...`), peers on loopback, every pair linked
 //! explicitly (each listens on its own port and connects to the ones before it: no reliance on
 //! gossip timing). The same gait as the direct loop of the same cores, at the same ticks; the
-//! logger received every tick.
+//! logger received every tick and, stopped by SIGINT, closed a recording with all of them.
 #![allow(clippy::unwrap_used)]
 
 use std::process::{Child, Command, Stdio};
@@ -63,7 +63,14 @@ fn five_processes_run_the_gait_of_the_direct_loop() {
         .enumerate()
         .map(|(i, s)| service(&args(i + 1, s, false)))
         .collect();
-    let mut logger = service(&args(4, "logger", true));
+    let dir = std::env::temp_dir().join(format!("hwlv-processes-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let rrd = dir.join("five.rrd");
+    let mut logger_args = args(4, "logger", true);
+    // The logger draws the plant's terrain: it takes the same scenario flags.
+    logger_args.extend(["--step-height", "0.08", "--out"].map(String::from));
+    logger_args.push(rrd.to_str().unwrap().to_string());
+    let mut logger = service(&logger_args);
     let seconds = 6.0;
     let t0 = Instant::now();
     let plant = Command::new(env!("CARGO_BIN_EXE_hwlv"))
@@ -136,6 +143,21 @@ fn five_processes_run_the_gait_of_the_direct_loop() {
         assert!(n >= 6000, "{stream}: {n}; {counts}");
     }
     assert_eq!(counts["refused"], 0);
+    assert_eq!(counts["dropped"], 0);
+    // After SIGINT the recording is closed and whole: a chassis pose for every tick.
+    let o = Command::new(env!("CARGO_BIN_EXE_hwlv"))
+        .args(["inspect", rrd.to_str().unwrap(), "--json"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{o:?}");
+    let rec: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(rec["complete"], true, "{rec}");
+    assert_eq!(
+        rec["entities"]["world/hwlv1/chassis"]["rows"], 6000,
+        "{rec}"
+    );
+    assert_eq!(rec["received"], counts["received"], "{rec}");
+    std::fs::remove_dir_all(&dir).ok();
     drop(others);
     eprintln!(
         "five processes: 6 s simulated in {:.2} s wall ({:.2}× real time, plant report {} s)",

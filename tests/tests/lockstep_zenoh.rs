@@ -4,8 +4,9 @@
 
 use std::time::Duration;
 
+use hwlv_protocol::RobotId;
 use hwlv_services::distributed::{run_direct, run_in_process, Clock};
-use hwlv_services::logger::open_recorder;
+use hwlv_services::logger::{open_recorder, Logger};
 use hwlv_sim::{Config, Terrain};
 use hwlv_viewer::Sink;
 
@@ -17,7 +18,7 @@ async fn distributed_lockstep_matches_the_direct_loop() {
     let t0 = std::time::Instant::now();
     let direct = run_direct(&c, &terrain, seconds, 0.0).unwrap().report;
     let direct_wall = t0.elapsed().as_secs_f64();
-    let robot = hwlv_protocol::RobotId::new(c.robot.id.clone()).unwrap();
+    let robot = RobotId::new(c.robot.id.clone()).unwrap();
     let dir = std::env::temp_dir().join(format!("hwlv-lockstep-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let rrd = dir.join("lockstep.rrd");
@@ -31,7 +32,7 @@ async fn distributed_lockstep_matches_the_direct_loop() {
             Clock::Lockstep {
                 max_wait: Duration::from_millis(500),
             },
-            Some(recorder),
+            Some(Logger::new(robot.clone(), Some(recorder))),
         ),
     )
     .await
@@ -95,7 +96,13 @@ async fn a_short_realtime_run_keeps_wall_clock_pace() {
     let seconds = 2.0;
     let (report, logged) = tokio::time::timeout(
         Duration::from_secs(60),
-        run_in_process(&c, &terrain, seconds, Clock::Realtime, None),
+        run_in_process(
+            &c,
+            &terrain,
+            seconds,
+            Clock::Realtime,
+            Some(Logger::new(RobotId::new(c.robot.id.clone()).unwrap(), None)),
+        ),
     )
     .await
     .expect("the realtime run finished in time")

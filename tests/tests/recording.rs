@@ -4,11 +4,9 @@
 #![allow(clippy::unwrap_used)]
 
 use hwlv_protocol as proto;
-use hwlv_services::leg_control::LegControl;
+use hwlv_services::distributed::run_direct_observed;
 use hwlv_services::logger::{open_recorder, Logger};
-use hwlv_services::planner::GaitPlanner;
-use hwlv_services::sensing::Sensing;
-use hwlv_sim::{Config, Plant, Terrain};
+use hwlv_sim::{Config, Terrain};
 use hwlv_viewer::{all_entity_paths, inspect, Layout, Sink};
 
 #[test]
@@ -24,26 +22,12 @@ fn a_recorded_run_reads_back_tick_for_tick() {
     let path = dir.join("run.rrd");
     let recorder = open_recorder(&c, &robot, &terrain, &[Sink::File(path.clone())]).unwrap();
     let mut logger = Logger::new(robot.clone(), Some(recorder));
-    let mut feed = |stream: proto::Stream, msg: proto::Message| {
-        logger.on_payload(&stream.key(&robot), &proto::encode(&msg));
-    };
 
-    let mut plant = Plant::new(&c, &terrain).unwrap();
-    let mut sensing = Sensing::new(&c);
-    let mut planner = GaitPlanner::new(&c).unwrap();
-    let mut control = LegControl::new(&c);
-    let dt = c.sim.time_step_s;
-    let ticks = 9000u64;
     let mut published_mos = Vec::new();
     let mut changes = 0usize;
     let mut last = None;
-    for _ in 0..ticks {
-        let readings = plant.sensors();
-        let s = sensing.step(&readings);
-        let (cmds, status) = planner.step(&s);
-        let t = control.step(&s, &cmds, dt);
-        plant.set_targets(&t.legs);
-        plant.step();
+    let run = run_direct_observed(&c, &terrain, 9.0, 0.0, |tick| {
+        let status = tick.status;
         if let Some(m) = status.mos_m {
             published_mos.push((status.header.sim_time_ns as f64 * 1e-9, m));
         }
@@ -51,32 +35,21 @@ fn a_recorded_run_reads_back_tick_for_tick() {
             changes += 1;
         }
         last = Some((status.phase, status.lifted_leg));
-        feed(
-            proto::Stream::PlantSensors,
-            proto::Message::SensorReadings(readings),
-        );
-        feed(proto::Stream::SensingState, proto::Message::SensingState(s));
-        feed(
-            proto::Stream::LegCommands,
-            proto::Message::LegCommands(cmds),
-        );
-        feed(
-            proto::Stream::PlannerStatus,
-            proto::Message::PlannerStatus(status),
-        );
-        feed(proto::Stream::JointTargets, proto::Message::JointTargets(t));
-        feed(
-            proto::Stream::PlantTruth,
-            proto::Message::GroundTruth(plant.truth()),
-        );
-    }
+        for (stream, msg) in tick.to_messages() {
+            logger.on_payload(&stream.key(&robot), &proto::encode(&msg));
+        }
+    })
+    .unwrap();
+    let ticks = run.report.ticks;
+    assert_eq!(ticks, 9000);
     let counts = logger.finish().unwrap();
     assert_eq!(counts.of(proto::Stream::PlantTruth), ticks);
     assert_eq!((counts.refused, counts.dropped), (0, 0));
 
     let i = inspect(&path, false).unwrap();
     assert!(i.complete);
-    for entity in all_entity_paths(&Layout::new(robot.clone())) {
+    let layout = Layout::new(robot.clone());
+    for entity in all_entity_paths(&layout) {
         let rows = i.entities.get(&entity);
         assert!(
             rows.is_some_and(|r| r.rows + r.static_rows > 0),
@@ -84,7 +57,6 @@ fn a_recorded_run_reads_back_tick_for_tick() {
             i.entities.keys().collect::<Vec<_>>()
         );
     }
-    let layout = Layout::new(robot.clone());
     assert_eq!(i.entities[&layout.chassis()].rows, ticks);
     assert_eq!(
         i.entities[&layout.link(proto::LegId::Leg2, proto::Link::Wheel)].rows,

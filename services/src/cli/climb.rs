@@ -12,7 +12,7 @@ use hwlv_sim::{Config, Terrain};
 
 use super::{bad_input, load_config, Cli, CliError};
 use crate::distributed::{run_direct, run_in_process, Clock, RunReport};
-use crate::logger::{open_recorder, LoggerCounts};
+use crate::logger::{open_recorder, Logger, LoggerCounts};
 
 #[derive(Debug, Args)]
 pub struct ClimbArgs {
@@ -27,6 +27,9 @@ pub struct ClimbArgs {
     pub json: bool,
     #[command(flatten)]
     pub record: RecordArgs,
+    /// Run four services, without the logger (no recording, no counts).
+    #[arg(long, conflicts_with_all = ["out", "no_file", "connect"])]
+    pub no_logger: bool,
 }
 
 /// Where the logger's Rerun recording goes.
@@ -171,28 +174,37 @@ pub fn run(cli: &Cli, args: &ClimbArgs, out: &mut dyn Write) -> Result<(), CliEr
         );
     }
     let robot = hwlv_protocol::RobotId::new(config.robot.id.clone()).map_err(bad_input)?;
-    let sinks = args.record.sinks();
+    let sinks = if args.no_logger {
+        Vec::new()
+    } else {
+        args.record.sinks()
+    };
     // A path that cannot be written is an error before anything starts.
     let recorder = if sinks.is_empty() {
         None
     } else {
         Some(open_recorder(&config, &robot, &terrain, &sinks).map_err(bad_input)?)
     };
+    let logger = (!args.no_logger).then(|| Logger::new(robot.clone(), recorder));
     let (report, logged) = runtime()?.block_on(run_in_process(
         &config,
         &terrain,
         sc.seconds,
         sc.clock.clock(sc.max_wait_ms),
-        recorder,
+        logger,
     ))?;
     print_report(
         out,
         &report,
-        Some(&logged),
+        (!args.no_logger).then_some(&logged),
         Some(sc.clock),
         sc.height(&config),
         args.json,
-        args.record.file(),
+        if args.no_logger {
+            None
+        } else {
+            args.record.file()
+        },
     )
 }
 
