@@ -46,6 +46,8 @@ pub struct RunReport {
     pub legs_climbed: u8,
     /// Ground-truth figures (for the report; no controller sees them).
     pub metrics: ClimbMetrics,
+    /// Stopped from outside (SIGINT or SIGTERM) before its end.
+    pub interrupted: bool,
 }
 
 impl RunReport {
@@ -59,6 +61,7 @@ impl RunReport {
             final_phase: proto::Phase::Idle,
             legs_climbed: 0,
             metrics: ClimbMetrics::default(),
+            interrupted: false,
         }
     }
 
@@ -87,6 +90,12 @@ impl RunReport {
             && (self.legs_climbed == 4 || (!expect_step && no_step));
         if success {
             return None;
+        }
+        if self.interrupted {
+            return Some(format!(
+                "interrupted (SIGINT or SIGTERM) after {:.1} s in phase {} with {} legs climbed",
+                self.sim_time_s, self.final_phase, self.legs_climbed
+            ));
         }
         Some(
             self.phases
@@ -406,6 +415,42 @@ async fn wait_for_targets(
     }
 }
 
+/// A stop request from outside the run (SIGINT or SIGTERM): the plant ends at the next tick and
+/// the run closes down as at its end, so that the logger closes its recording.
+#[derive(Clone, Debug, Default)]
+pub struct Interrupt(std::sync::Arc<std::sync::atomic::AtomicBool>);
+
+impl Interrupt {
+    /// Not set.
+    pub fn new() -> Interrupt {
+        Interrupt::default()
+    }
+
+    /// Asks the run to stop.
+    pub fn trigger(&self) {
+        self.0.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// Whether a stop was asked for.
+    pub fn is_set(&self) -> bool {
+        self.0.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// Triggers on SIGINT or SIGTERM (a task on the current tokio runtime).
+    pub fn on_signals(&self) -> anyhow::Result<()> {
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+        let me = self.clone();
+        tokio::spawn(async move {
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                _ = term.recv() => {}
+            }
+            me.trigger();
+        });
+        Ok(())
+    }
+}
+
 /// Who sets the pace of the plant.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Clock {
@@ -425,6 +470,7 @@ pub async fn run_plant(
     terrain: &Terrain,
     seconds: f64,
     clock: Clock,
+    interrupt: &Interrupt,
 ) -> anyhow::Result<RunReport> {
     let robot = proto::RobotId::new(config.robot.id.clone())?;
     let key = |s: proto::Stream| s.key(&robot);
@@ -540,6 +586,10 @@ pub async fn run_plant(
         ) {
             break;
         }
+        if interrupt.is_set() {
+            report.interrupted = true;
+            break;
+        }
     }
     report.wall_time_s = wall.elapsed().as_secs_f64();
     report.sim_time_s = plant.sim_time_ns() as f64 * 1e-9;
@@ -558,6 +608,7 @@ pub async fn run_in_process(
     seconds: f64,
     clock: Clock,
     logger: Option<Logger>,
+    interrupt: &Interrupt,
 ) -> anyhow::Result<(RunReport, LoggerCounts)> {
     let robot = proto::RobotId::new(config.robot.id.clone())?;
     let n = if logger.is_some() { 5 } else { 4 };
@@ -586,7 +637,7 @@ pub async fn run_in_process(
         start_planner(&planner_s, config, &robot, stop_rx.clone()).await?,
         start_leg_control(&control_s, config, &robot, stop_rx.clone()).await?,
     ];
-    let report = run_plant(&plant_s, config, terrain, seconds, clock).await;
+    let report = run_plant(&plant_s, config, terrain, seconds, clock, interrupt).await;
     // Let the last messages reach the logger, then stop everything.
     tokio::time::sleep(Duration::from_millis(100)).await;
     let _ = stop_tx.send(true);

@@ -251,22 +251,52 @@ fn climb_on_flat_ground_drives_on_reports_no_step_and_records_every_tick() {
     assert!(stderr(&o).contains("--step-height"), "{}", stderr(&o));
 }
 
-#[test]
-fn a_recording_killed_with_sigkill_reads_back_to_its_last_chunk() {
-    let rrd = scratch("killed.rrd", "");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_hwlv"))
-        .args(["climb", "--seconds", "60", "--out", rrd.to_str().unwrap()])
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
+/// Starts a climb recording to `rrd` and waits until about 2 MB are written.
+fn climb_recording(rrd: &std::path::Path) -> std::process::Child {
+    let child = Command::new(env!("CARGO_BIN_EXE_hwlv"))
+        .args([
+            "climb",
+            "--seconds",
+            "60",
+            "--json",
+            "--out",
+            rrd.to_str().unwrap(),
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
     // Until a few chunks are written (a chunk per entity every 1000 ticks, about 0.6 s here).
     let t0 = std::time::Instant::now();
-    while std::fs::metadata(&rrd).map_or(0, |m| m.len()) < 2_000_000 {
+    while std::fs::metadata(rrd).map_or(0, |m| m.len()) < 2_000_000 {
         assert!(t0.elapsed().as_secs() < 120, "nothing written");
-        assert!(child.try_wait().unwrap().is_none(), "the climb ended early");
         std::thread::sleep(std::time::Duration::from_millis(100));
     }
+    child
+}
+
+#[test]
+fn sigterm_ends_a_climb_early_with_a_complete_recording() {
+    let rrd = scratch("terminated.rrd", "");
+    let child = climb_recording(&rrd);
+    let pid = child.id().to_string();
+    Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("interrupted"), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["interrupted"], true);
+    let o = hwlv(&["inspect", rrd.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let i: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(i["complete"], true, "closed with its footer");
+    assert_eq!(i["entities"]["world/hwlv1/chassis"]["rows"], v["ticks"]);
+}
+
+#[test]
+fn a_recording_killed_with_sigkill_reads_back_to_its_last_chunk() {
+    let rrd = scratch("killed.rrd", "");
+    let mut child = climb_recording(&rrd);
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     let o = hwlv(&["inspect", rrd.to_str().unwrap(), "--partial", "--json"]);

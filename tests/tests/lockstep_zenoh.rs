@@ -5,7 +5,7 @@
 use std::time::Duration;
 
 use hwlv_protocol::RobotId;
-use hwlv_services::distributed::{run_direct, run_in_process, Clock};
+use hwlv_services::distributed::{run_direct, run_in_process, Clock, Interrupt};
 use hwlv_services::logger::{open_recorder, Logger};
 use hwlv_sim::{Config, Terrain};
 use hwlv_viewer::Sink;
@@ -33,6 +33,7 @@ async fn distributed_lockstep_matches_the_direct_loop() {
                 max_wait: Duration::from_millis(500),
             },
             Some(Logger::new(robot.clone(), Some(recorder))),
+            &Interrupt::new(),
         ),
     )
     .await
@@ -102,6 +103,7 @@ async fn a_short_realtime_run_keeps_wall_clock_pace() {
             seconds,
             Clock::Realtime,
             Some(Logger::new(RobotId::new(c.robot.id.clone()).unwrap(), None)),
+            &Interrupt::new(),
         ),
     )
     .await

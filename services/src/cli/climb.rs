@@ -11,7 +11,7 @@ use serde_json::json;
 use hwlv_sim::{Config, Terrain};
 
 use super::{bad_input, load_config, Cli, CliError};
-use crate::distributed::{run_direct, run_in_process, Clock, RunReport};
+use crate::distributed::{run_direct, run_in_process, Clock, Interrupt, RunReport};
 use crate::logger::{open_recorder, Logger, LoggerCounts};
 
 #[derive(Debug, Args)]
@@ -186,13 +186,20 @@ pub fn run(cli: &Cli, args: &ClimbArgs, out: &mut dyn Write) -> Result<(), CliEr
         Some(open_recorder(&config, &robot, &terrain, &sinks).map_err(bad_input)?)
     };
     let logger = (!args.no_logger).then(|| Logger::new(robot.clone(), recorder));
-    let (report, logged) = runtime()?.block_on(run_in_process(
-        &config,
-        &terrain,
-        sc.seconds,
-        sc.clock.clock(sc.max_wait_ms),
-        logger,
-    ))?;
+    // Ctrl-C or SIGTERM ends the run early; the logger still closes a whole recording.
+    let interrupt = Interrupt::new();
+    let (report, logged) = runtime()?.block_on(async {
+        interrupt.on_signals()?;
+        run_in_process(
+            &config,
+            &terrain,
+            sc.seconds,
+            sc.clock.clock(sc.max_wait_ms),
+            logger,
+            &interrupt,
+        )
+        .await
+    })?;
     print_report(
         out,
         &report,
@@ -249,6 +256,7 @@ pub fn print_report(
                 "clock": clock.map_or("direct".to_string(), |c| format!("{c:?}").to_lowercase()),
                 "ticks": report.ticks,
                 "missed_ticks": report.missed_ticks,
+                "interrupted": report.interrupted,
                 "logger": logged.map(|l| json!({"received": l.received, "refused": l.refused, "dropped": l.dropped})),
                 "recording": recording.map(|p| p.display().to_string()),
                 "phases": phases,

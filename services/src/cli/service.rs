@@ -19,7 +19,7 @@ use hwlv_protocol as proto;
 use super::climb::{print_report, runtime, Scenario};
 use super::{bad_input, load_config, Cli, CliError};
 use crate::distributed::{
-    run_plant, start_leg_control, start_logger, start_planner, start_sensing,
+    run_plant, start_leg_control, start_logger, start_planner, start_sensing, Interrupt,
 };
 use crate::logger::{open_recorder, Logger};
 use crate::net::peer_config;
@@ -148,12 +148,15 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
             ServiceName::Plant => {
                 let sc = &args.scenario;
                 let terrain = terrain.as_ref().ok_or_else(|| anyhow!("no terrain"))?;
+                let interrupt = Interrupt::new();
+                interrupt.on_signals()?;
                 let report = run_plant(
                     &session,
                     &config,
                     terrain,
                     sc.seconds,
                     sc.clock.clock(sc.max_wait_ms),
+                    &interrupt,
                 )
                 .await?;
                 print_report(
