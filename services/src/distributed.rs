@@ -19,7 +19,7 @@ use hwlv_sim::{Config, Plant, Terrain};
 use crate::leg_control::LegControl;
 use crate::logger::{Logger, LoggerCounts};
 use crate::metrics::{ClimbMetrics, ClimbObserver};
-use crate::net::loopback_mesh;
+use crate::net::open_loopback_mesh;
 use crate::planner::GaitPlanner;
 use crate::sensing::Sensing;
 
@@ -612,14 +612,7 @@ pub async fn run_in_process(
 ) -> anyhow::Result<(RunReport, LoggerCounts)> {
     let robot = proto::RobotId::new(config.robot.id.clone())?;
     let n = if logger.is_some() { 5 } else { 4 };
-    let mut sessions = Vec::with_capacity(n);
-    for c in loopback_mesh(n)? {
-        sessions.push(
-            zenoh::open(c)
-                .await
-                .map_err(|e| anyhow!("opening a zenoh session: {e}"))?,
-        );
-    }
+    let mut sessions = open_loopback_mesh(n).await?;
     let logger_s = if logger.is_some() {
         sessions.pop()
     } else {

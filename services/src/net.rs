@@ -37,7 +37,50 @@ pub fn loopback_mesh(n: usize) -> anyhow::Result<Vec<zenoh::Config>> {
         .map(|i| {
             let listen = vec![endpoint(ports[i])];
             let connect: Vec<String> = ports[..i].iter().map(|p| endpoint(*p)).collect();
-            peer_config(&listen, &connect)
+            let mut c = peer_config(&listen, &connect)?;
+            // Every pair already has its link, so gossip is off: with it on, peers that learn
+            // of each other dial a second link while the mesh starts, and about 1 start in 12
+            // (three climbs at once on this 2-core VM) never got its first reading answered;
+            // with it off, none of 54.
+            c.insert_json5("scouting/gossip/enabled", "false")
+                .map_err(|e| anyhow!("zenoh config scouting/gossip/enabled: {e}"))?;
+            Ok(c)
         })
         .collect()
+}
+
+/// Opens `n` sessions on a [`loopback_mesh`]. The ports are picked free, then released before
+/// zenoh binds them, so another process may take one in between: a session that cannot bind
+/// its port is closed with the others and the mesh is tried again on new ports (5 attempts).
+pub async fn open_loopback_mesh(n: usize) -> anyhow::Result<Vec<zenoh::Session>> {
+    let mut last_error = None;
+    for _ in 0..5 {
+        let mut sessions = Vec::with_capacity(n);
+        let mut failed = None;
+        for c in loopback_mesh(n)? {
+            match zenoh::open(c).await {
+                Ok(s) => sessions.push(s),
+                Err(e) => {
+                    failed = Some(e.to_string());
+                    break;
+                }
+            }
+        }
+        match failed {
+            None => return Ok(sessions),
+            Some(e) => {
+                for s in sessions {
+                    let _ = s.close().await;
+                }
+                if !e.contains("Address already in use") {
+                    return Err(anyhow!("opening a zenoh session: {e}"));
+                }
+                last_error = Some(e);
+            }
+        }
+    }
+    Err(anyhow!(
+        "opening {n} zenoh sessions on loopback: no free ports after 5 attempts: {}",
+        last_error.unwrap_or_default()
+    ))
 }
