@@ -10,7 +10,7 @@
 use std::collections::BTreeMap;
 
 use hwlv_protocol as proto;
-use hwlv_sim::{Config, Terrain, WheelShape};
+use hwlv_sim::{Config, Terrain};
 use hwlv_viewer::{
     Layout, RecordError, Recorder, RecorderOptions, RobotScene, Sink, TerrainBox, WheelVisual,
 };
@@ -56,14 +56,11 @@ pub fn robot_scene(config: &Config) -> RobotScene {
         chassis_half_m: [h.x, h.y, h.z],
         link_radius_m: config.sim.link_radius_m,
         link_segments_m,
-        wheel: match config.wheel.shape {
-            WheelShape::Cylinder => WheelVisual::Cylinder {
-                radius_m: model.wheel_radius_m,
-                width_m: model.wheel_width_m,
-            },
-            WheelShape::Ball => WheelVisual::Ball {
-                radius_m: model.wheel_radius_m,
-            },
+        // The wheel is drawn as the wheel it is, whichever collision shape the plant gives it
+        // (`wheel.shape = "ball"` is a contact model, not a ball on the robot).
+        wheel: WheelVisual::Cylinder {
+            radius_m: model.wheel_radius_m,
+            width_m: model.wheel_width_m,
         },
     }
 }

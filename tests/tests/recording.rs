@@ -1,6 +1,7 @@
 //! The logger core recording a short run of the cores (no transport), read back through the
 //! Rerun SDK: every entity of the layout is there, the chassis pose has a row per tick, the MoS
-//! series is exactly what the planner published, and the phase log has every change.
+//! series is exactly what the planner published, and the phase log has every change. The
+//! published support polygon runs counter-clockwise around itself (it is drawn as published).
 #![allow(clippy::unwrap_used)]
 
 use hwlv_protocol as proto;
@@ -28,6 +29,16 @@ fn a_recorded_run_reads_back_tick_for_tick() {
     let mut last = None;
     let run = run_direct_observed(&c, &terrain, 9.0, 0.0, |tick| {
         let status = tick.status;
+        // The support polygon goes out in order around it (counter-clockwise), as drawn.
+        let poly = &status.support_polygon_m;
+        for k in 0..poly.len() {
+            let [a, b, c] = [0, 1, 2].map(|d| poly[(k + d) % poly.len()]);
+            let cross = (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0]);
+            assert!(
+                poly.len() < 3 || cross > 0.0,
+                "not counter-clockwise: {poly:?}"
+            );
+        }
         if let Some(m) = status.mos_m {
             published_mos.push((status.header.sim_time_ns as f64 * 1e-9, m));
         }

@@ -336,7 +336,8 @@ impl Recorder {
         Ok(recorder)
     }
 
-    /// The blueprint: the 3D scene beside the force and MoS plots and the phase log.
+    /// The blueprint: the 3D scene and a view riding with the robot, beside the force and MoS
+    /// plots and the phase log.
     fn send_blueprint(&self) -> Result<(), RecordError> {
         use rerun::blueprint::{
             Blueprint, BlueprintActivation, Horizontal, Spatial3DView, TextLogView, TimeSeriesView,
@@ -349,9 +350,23 @@ impl Recorder {
                 .map(|leg| format!("+ {}", l.force_plot(*leg, axis)))
                 .collect::<Vec<_>>()
         };
+        let robot_root = l
+            .chassis()
+            .rsplit_once('/')
+            .map_or_else(|| l.chassis(), |(root, _)| root.to_string());
         let blueprint = Blueprint::new(
             Horizontal::new([
-                Spatial3DView::new("robot").with_origin("world").into(),
+                Vertical::new([
+                    Spatial3DView::new("scene").with_origin("world").into(),
+                    // In the chassis frame: the camera rides with the robot, framing its legs,
+                    // the force arrows, the CoP and the support polygon (the terrain is left
+                    // out, or the view would frame all of it).
+                    Spatial3DView::new("robot (chassis frame)")
+                        .with_origin(l.chassis())
+                        .with_contents([format!("+ {robot_root}/**")])
+                        .into(),
+                ])
+                .into(),
                 Vertical::new([
                     TimeSeriesView::new("F_x per leg (Fig. 10)")
                         .with_contents(plots("fx"))

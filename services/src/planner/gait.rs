@@ -1249,9 +1249,16 @@ impl GaitPlanner {
             })
             .collect();
         let pts: Vec<Point2<f64>> = support.iter().map(|p| Point2::new(p[0], p[1])).collect();
-        let mos = match (s.cop_m, SupportPolygon::from_contacts(&pts)) {
-            (Some(c), Ok(poly)) => Some(poly.margin_of_stability(&Point2::new(c[0], c[1]))),
+        let polygon = SupportPolygon::from_contacts(&pts).ok();
+        let mos = match (s.cop_m, &polygon) {
+            (Some(c), Some(poly)) => Some(poly.margin_of_stability(&Point2::new(c[0], c[1]))),
             _ => None,
+        };
+        // Published in order around the polygon (its convex hull, counter-clockwise); fewer
+        // than three contacts, or collinear ones, as they are.
+        let support = match &polygon {
+            Some(poly) => poly.vertices().iter().map(|v| [v.x, v.y]).collect(),
+            None => support,
         };
         let target = self.plan.as_ref().map(|p| {
             let c = p.optimised.cop_m;
