@@ -85,16 +85,21 @@ impl Times {
         self.secs.push(at.secs);
     }
 
-    fn columns(&self) -> [TimeColumn; 2] {
-        [
-            TimeColumn::new_sequence(TICK_TIMELINE, self.ticks.iter().copied()),
-            TimeColumn::new_duration_secs(SIM_TIME_TIMELINE, self.secs.iter().copied()),
-        ]
-    }
-
-    fn clear(&mut self) {
-        self.ticks.clear();
-        self.secs.clear();
+    /// Sends one chunk: these times beside the component columns, then starts over.
+    fn send(
+        &mut self,
+        rec: &RecordingStream,
+        path: &str,
+        columns: rerun::SerializationResult<
+            impl IntoIterator<Item = rerun::SerializedComponentColumn>,
+        >,
+    ) -> Result<(), RecordError> {
+        let times = [
+            TimeColumn::new_sequence(TICK_TIMELINE, self.ticks.drain(..)),
+            TimeColumn::new_duration_secs(SIM_TIME_TIMELINE, self.secs.drain(..)),
+        ];
+        rec.send_columns(path, times, columns.map_err(rerun_err)?)
+            .map_err(rerun_err)
     }
 }
 
@@ -120,13 +125,8 @@ impl ScalarColumn {
         if self.values.is_empty() {
             return Ok(());
         }
-        let columns = rerun::Scalars::new(self.values.drain(..))
-            .columns_of_unit_batches()
-            .map_err(rerun_err)?;
-        rec.send_columns(path, self.times.columns(), columns)
-            .map_err(rerun_err)?;
-        self.times.clear();
-        Ok(())
+        let columns = rerun::Scalars::new(self.values.drain(..)).columns_of_unit_batches();
+        self.times.send(rec, path, columns)
     }
 }
 
@@ -154,12 +154,8 @@ impl PoseColumn {
         let columns = rerun::Transform3D::update_fields()
             .with_many_translation(self.translations.drain(..))
             .with_many_quaternion(self.rotations.drain(..))
-            .columns_of_unit_batches()
-            .map_err(rerun_err)?;
-        rec.send_columns(path, self.times.columns(), columns)
-            .map_err(rerun_err)?;
-        self.times.clear();
-        Ok(())
+            .columns_of_unit_batches();
+        self.times.send(rec, path, columns)
     }
 }
 
@@ -192,12 +188,8 @@ impl ArrowColumn {
         let columns = rerun::Arrows3D::update_fields()
             .with_vectors(self.vectors.drain(..))
             .with_origins(self.origins.drain(..))
-            .columns(self.lengths.drain(..).collect::<Vec<_>>())
-            .map_err(rerun_err)?;
-        rec.send_columns(path, self.times.columns(), columns)
-            .map_err(rerun_err)?;
-        self.times.clear();
-        Ok(())
+            .columns(self.lengths.drain(..).collect::<Vec<_>>());
+        self.times.send(rec, path, columns)
     }
 }
 
