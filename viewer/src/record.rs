@@ -517,8 +517,7 @@ impl Recorder {
                 }
             }
         }
-        let (roll, pitch, yaw) = chassis.rotation.euler_angles();
-        let _ = roll;
+        let (_roll, pitch, yaw) = chassis.rotation.euler_angles();
         c.height.push(at, t.chassis.position_m[2]);
         c.pitch.push(at, pitch);
         let scale = self.opts.force_arrow_m_per_n;
