@@ -220,21 +220,13 @@ impl Logger {
 mod tests {
     use super::*;
 
-    fn header(seq: u64) -> proto::Header {
-        proto::Header {
-            robot: proto::RobotId::new("hwlv1").unwrap(),
-            seq,
-            sim_time_ns: seq * 1_000_000,
-        }
-    }
-
     #[test]
     fn counts_refuses_and_drops() {
         let robot = proto::RobotId::new("hwlv1").unwrap();
         let mut logger = Logger::new(robot.clone(), None);
         let status = |seq| {
             proto::encode(&proto::Message::PlannerStatus(proto::PlannerStatus {
-                header: header(seq),
+                header: proto::Header::new(robot.clone(), seq, seq * 1_000_000),
                 phase: proto::Phase::Driving,
                 lifted_leg: None,
                 legs_climbed: 0,

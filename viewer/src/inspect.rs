@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 
-use rerun::external::re_log_encoding::{self, rrd::CodecError};
+use rerun::external::re_log_encoding;
 use rerun::external::re_log_types::{LogMsg, StoreKind};
 use rerun::log::Chunk;
 use serde::Serialize;
@@ -118,8 +118,6 @@ struct Reader {
     /// (tick, value) of the latest count per stream.
     received: BTreeMap<String, (i64, u64)>,
     refused: (i64, u64),
-    version: Option<String>,
-    saw_hwlv: bool,
 }
 
 fn scalar_component() -> rerun::ComponentIdentifier {
@@ -241,13 +239,16 @@ pub fn inspect(path: &Path, allow_partial: bool) -> Result<Inspection, InspectEr
     })?;
     let len = file.metadata().map(|m| m.len()).unwrap_or(0);
     let mut reader = BufReader::new(file);
-    check_header(path, &mut reader)?;
-    inspect_reader(path, reader, len, allow_partial)
+    let version = check_header(path, &mut reader)?;
+    inspect_reader(path, reader, len, allow_partial, version)
 }
 
 /// The stream header: Rerun's magic bytes and the version that wrote the file (read with the
-/// SDK's own frame decoder, then the stream is decoded from its start).
-fn check_header(path: &Path, reader: &mut BufReader<std::fs::File>) -> Result<(), InspectError> {
+/// SDK's own frame decoder, then the stream is decoded from its start). Returns the version.
+fn check_header(
+    path: &Path,
+    reader: &mut BufReader<std::fs::File>,
+) -> Result<String, InspectError> {
     use re_log_encoding::rrd::{CrateVersion, Decodable as _, StreamHeader};
     use std::io::{Seek as _, SeekFrom};
     let not_rrd = |reason: String| InspectError::NotAnRrd {
@@ -282,7 +283,7 @@ fn check_header(path: &Path, reader: &mut BufReader<std::fs::File>) -> Result<()
             path: path.to_owned(),
             reason: e.to_string(),
         })
-        .map(|_| ())
+        .map(|_| version.to_string())
 }
 
 fn inspect_reader(
@@ -290,21 +291,14 @@ fn inspect_reader(
     reader: BufReader<impl Read>,
     len: u64,
     allow_partial: bool,
+    rerun_version: String,
 ) -> Result<Inspection, InspectError> {
     let p = || path.to_owned();
-    let mut messages = re_log_encoding::DecoderApp::decode_eager(reader).map_err(|e| match e {
-        re_log_encoding::rrd::DecodeError::Codec(CodecError::IncompatibleRerunVersion {
-            file,
-            ..
-        }) => InspectError::Version {
+    let mut messages =
+        re_log_encoding::DecoderApp::decode_eager(reader).map_err(|e| InspectError::NotAnRrd {
             path: p(),
-            found: file.to_string(),
-        },
-        other => InspectError::NotAnRrd {
-            path: p(),
-            reason: other.to_string(),
-        },
-    })?;
+            reason: e.to_string(),
+        })?;
     let mut r = Reader::default();
     let mut recordings = std::collections::HashSet::new();
     #[allow(clippy::while_let_on_iterator)] // the loop reads the decoder's position
@@ -322,16 +316,6 @@ fn inspect_reader(
                     && info.application_id().as_str() == crate::record::APP_ID
                 {
                     recordings.insert(info.store_id.clone());
-                    r.saw_hwlv = true;
-                    if let Some(v) = &info.store_version {
-                        if (v.major, v.minor) != RERUN_VERSION {
-                            return Err(InspectError::Version {
-                                path: p(),
-                                found: v.to_string(),
-                            });
-                        }
-                        r.version = Some(v.to_string());
-                    }
                 }
             }
             LogMsg::ArrowMsg(store, arrow) => {
@@ -349,7 +333,7 @@ fn inspect_reader(
             LogMsg::BlueprintActivationCommand(_) => {}
         }
     }
-    if !r.saw_hwlv {
+    if recordings.is_empty() {
         return Err(InspectError::Empty { path: p() });
     }
     let processed = messages.num_bytes_processed();
@@ -378,7 +362,7 @@ fn inspect_reader(
     Ok(Inspection {
         path: p(),
         bytes: len,
-        rerun_version: r.version.unwrap_or_else(|| "unknown".into()),
+        rerun_version,
         complete,
         duration_s: r.last_s.unwrap_or(0.0) - r.first_s.unwrap_or(0.0),
         first_tick: r.first_tick.unwrap_or(0),

@@ -483,11 +483,22 @@ impl Recorder {
     }
 
     fn stamp(&self, h: &proto::Header) -> Stamp {
+        self.stamp_at(h.sim_time_ns)
+    }
+
+    /// The plant tick nearest `sim_time_ns`, and the time in seconds.
+    fn stamp_at(&self, sim_time_ns: u64) -> Stamp {
         let tick_ns = self.opts.tick_ns.max(1);
         Stamp {
-            tick: ((h.sim_time_ns + tick_ns / 2) / tick_ns) as i64,
-            secs: h.sim_time_ns as f64 * 1e-9,
+            tick: ((sim_time_ns + tick_ns / 2) / tick_ns) as i64,
+            secs: sim_time_ns as f64 * 1e-9,
         }
+    }
+
+    /// Sets the time of the next `log` calls (the stream's time is per thread).
+    fn set_time(&self, at: Stamp) {
+        self.rec.set_time_sequence(TICK_TIMELINE, at.tick);
+        self.rec.set_duration_secs(SIM_TIME_TIMELINE, at.secs);
     }
 
     /// The 3D scene (link poses, force arrows) is drawn on every `scene_every_ticks`-th tick.
@@ -593,11 +604,10 @@ impl Recorder {
     /// the support polygon, and a line in the phase log on every phase change or event.
     pub fn status(&mut self, s: &proto::PlannerStatus) -> Result<(), RecordError> {
         let at = self.stamp(&s.header);
+        self.set_time(at);
         let rec = &self.rec;
         let l = &self.layout;
         let e = rerun_err;
-        rec.set_time_sequence(TICK_TIMELINE, at.tick);
-        rec.set_duration_secs(SIM_TIME_TIMELINE, at.secs);
         if let Some(m) = s.mos_m {
             rec.log(l.mos_plot(), &rerun::Scalars::single(m))
                 .map_err(e)?;
@@ -682,13 +692,7 @@ impl Recorder {
         received: &BTreeMap<String, u64>,
         refused: u64,
     ) -> Result<(), RecordError> {
-        let tick_ns = self.opts.tick_ns.max(1);
-        self.rec.set_time_sequence(
-            TICK_TIMELINE,
-            ((sim_time_ns + tick_ns / 2) / tick_ns) as i64,
-        );
-        self.rec
-            .set_duration_secs(SIM_TIME_TIMELINE, sim_time_ns as f64 * 1e-9);
+        self.set_time(self.stamp_at(sim_time_ns));
         for (stream, n) in received {
             self.rec
                 .log(
