@@ -5,8 +5,9 @@
 //! The plant owns sim time. Each tick it publishes its readings and waits (bounded) for the
 //! joint targets computed from them; past the bound it reuses the last targets and counts a
 //! miss. Sensing answers readings with its state, the planner answers states with commands, leg
-//! control answers a state and the commands computed from it with joint targets. Every receiver
-//! drops stale and duplicate messages by sequence number.
+//! control answers a state, with the commands the planner computed from the state before it, with
+//! joint targets (the planner works beside leg control, off the loop's critical path). Every
+//! receiver drops stale and duplicate messages by sequence number.
 
 use std::time::{Duration, Instant};
 
@@ -288,7 +289,13 @@ pub async fn start_planner(
     .await
 }
 
-/// Leg control: a state and the commands computed from it in, joint targets out.
+/// Leg control: a state in, and the commands the planner computed from the state before it;
+/// joint targets out.
+///
+/// The planner works on state k while leg control answers it with the commands of state k−1
+/// (a command latency of one tick, 1 ms, as on a robot whose planner runs beside its servo
+/// loop): the planner is off the loop's critical path, which is plant → sensing → leg control
+/// → plant. The first state leg control sees has no commands before it: the legs hold.
 pub async fn start_leg_control(
     session: &zenoh::Session,
     config: &Config,
@@ -307,6 +314,7 @@ pub async fn start_leg_control(
         let (mut fs, mut fc) = (proto::SeqFilter::new(), proto::SeqFilter::new());
         let mut states: std::collections::BTreeMap<u64, proto::SensingState> = Default::default();
         let mut commands: std::collections::BTreeMap<u64, proto::LegCommands> = Default::default();
+        let mut answered_any = false;
         loop {
             tokio::select! {
                 _ = stop.changed() => break,
@@ -321,12 +329,18 @@ pub async fn start_leg_control(
                     }
                 }
             }
-            // Answer every state whose commands have arrived, oldest first.
-            while let Some((&seq, _)) = commands.iter().next() {
-                let Some(state) = states.remove(&seq) else {
-                    break;
+            // Answer every state whose previous state's commands have arrived, oldest first.
+            while let Some((&seq, _)) = states.iter().next() {
+                let cmds = if answered_any {
+                    let Some(c) = commands.remove(&seq.saturating_sub(1)) else {
+                        break;
+                    };
+                    c.legs
+                } else {
+                    answered_any = true;
+                    Default::default()
                 };
-                let Some(cmds) = commands.remove(&seq) else {
+                let Some(state) = states.remove(&seq) else {
                     break;
                 };
                 let targets = core.step(&state, &cmds, dt);
@@ -336,7 +350,7 @@ pub async fn start_leg_control(
                 {
                     return;
                 }
-                states.retain(|s, _| *s > seq);
+                commands.retain(|s, _| *s >= seq);
             }
         }
     }))
@@ -720,12 +734,16 @@ pub fn run_direct_observed(
     let steps = (seconds / dt).round() as u64;
     let mut linger = (linger_s / dt).round() as u64;
     let wall = Instant::now();
+    // Leg control answers each state with the commands of the state before (see
+    // `start_leg_control`); on the first, the legs hold.
+    let mut previous: [proto::LegCommand; 4] = Default::default();
     for _ in 0..steps {
         let readings = plant.sensors();
         let s = sensing.step(&readings);
+        let t = control.step(&s, &previous, dt);
         let (cmds, status) = planner.step(&s);
         report.record(&status);
-        let t = control.step(&s, &cmds, dt);
+        previous = cmds.legs.clone();
         plant.set_targets(&t.legs);
         plant.step();
         report.ticks += 1;

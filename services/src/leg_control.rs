@@ -110,12 +110,12 @@ impl LegControl {
         self.legs.as_ref().map(|l| l.each_ref().map(|s| s.tip_m))
     }
 
-    /// One control step: the latest sensing state and commands in, joint targets out. `dt` is the
-    /// sim time since the previous step.
+    /// One control step: the latest sensing state and the planner's commands for each leg in,
+    /// joint targets out. `dt` is the sim time since the previous step.
     pub fn step(
         &mut self,
         sensing: &proto::SensingState,
-        commands: &proto::LegCommands,
+        commands: &[proto::LegCommand; 4],
         dt: f64,
     ) -> proto::JointTargets {
         let model = &self.model;
@@ -142,7 +142,7 @@ impl LegControl {
         for leg in LegId::ALL {
             let i = leg.index();
             let st = &mut legs[i];
-            let mut cmd = commands.legs[i].clone();
+            let mut cmd = commands[i].clone();
             if !command_is_finite(&cmd) {
                 self.counts.refused += 1;
                 cmd = st.command.clone();
@@ -294,7 +294,7 @@ impl LegControl {
         self.seq += 1;
         proto::JointTargets {
             header: proto::Header::new(
-                commands.header.robot.clone(),
+                sensing.header.robot.clone(),
                 self.seq,
                 sensing.header.sim_time_ns,
             ),
@@ -396,19 +396,11 @@ mod tests {
         }
     }
 
-    fn commands(c: [proto::LegCommand; 4]) -> proto::LegCommands {
-        proto::LegCommands {
-            header: proto::Header::new(proto::RobotId::new("t").unwrap(), 1, 0),
-            legs: c,
-            source_seq: 1,
-        }
-    }
-
     #[test]
     fn hold_keeps_the_nominal_posture() {
         let c = Config::default();
         let mut lc = LegControl::new(&c);
-        let t = lc.step(&sensing(&c), &commands(Default::default()), 0.001);
+        let t = lc.step(&sensing(&c), &Default::default(), 0.001);
         let m = RobotModel::from_config(&c);
         for i in 0..4 {
             let q = JointAngles::from(t.legs[i].position_rad);
@@ -426,7 +418,7 @@ mod tests {
             delta_world_m: [0.0, 0.05, 0.0],
             max_speed_m_s: 0.05,
         };
-        let cmd = commands(std::array::from_fn(|_| shift.clone()));
+        let cmd: [proto::LegCommand; 4] = std::array::from_fn(|_| shift.clone());
         for _ in 0..3000 {
             lc.step(&s, &cmd, 0.001);
         }
@@ -454,9 +446,9 @@ mod tests {
             target_platform_m: target.coords.into(),
             max_speed_m_s: 0.05,
         };
-        let mut t = lc.step(&s, &commands(cmds.clone()), 0.001);
+        let mut t = lc.step(&s, &cmds, 0.001);
         for _ in 0..400 {
-            t = lc.step(&s, &commands(cmds.clone()), 0.001);
+            t = lc.step(&s, &cmds, 0.001);
         }
         // Moving forward at 0.05 m/s on the ground: forward rolling at v / r_w (after the slew).
         match t.legs[2].wheel {
@@ -479,10 +471,10 @@ mod tests {
             kp_m_s_per_n: 0.01,
             velocity_z_m_s: 0.02,
         };
-        let before = lc.step(&s, &commands(Default::default()), 0.001);
+        let before = lc.step(&s, &Default::default(), 0.001);
         let _ = before;
         let tip0 = lc.commanded_tips().unwrap()[0];
-        lc.step(&s, &commands(cmds), 0.001);
+        lc.step(&s, &cmds, 0.001);
         let tip1 = lc.commanded_tips().unwrap()[0];
         let v = (tip1 - tip0) / 0.001;
         // v_x = 0.01 (−3 − (−1)) = −0.02 m/s (back, less push), v_z = +0.02 m/s.
@@ -500,7 +492,7 @@ mod tests {
         cmds[1] = proto::LegCommand::TipVelocity {
             velocity_world_m_s: [f64::NAN, 0.0, 0.0],
         };
-        let t = lc.step(&sensing(&c), &commands(cmds), 0.001);
+        let t = lc.step(&sensing(&c), &cmds, 0.001);
         assert_eq!(lc.counts().refused, 1);
         assert!(t
             .legs

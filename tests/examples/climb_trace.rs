@@ -46,10 +46,13 @@ fn main() {
         .ok()
         .map(|v| v.parse().unwrap());
     let mut min_mos = f64::INFINITY;
+    // As in `run_direct`: leg control answers each state with the commands of the one before.
+    let mut previous: [hwlv_protocol::LegCommand; 4] = Default::default();
     for _ in 0..(seconds / dt) as u64 {
         let s = sensing.step(&plant.sensors());
+        let t = control.step(&s, &previous, dt);
         let (cmds, status) = planner.step(&s);
-        let t = control.step(&s, &cmds, dt);
+        previous = cmds.legs.clone();
         plant.set_targets(&t.legs);
         plant.step();
         let truth = plant.truth();

@@ -7,14 +7,6 @@ use hwlv_services::leg_control::LegControl;
 use hwlv_services::sensing::Sensing;
 use hwlv_sim::{Config, LegId, Plant, Terrain};
 
-fn commands(robot: &proto::RobotId, legs: [proto::LegCommand; 4]) -> proto::LegCommands {
-    proto::LegCommands {
-        header: proto::Header::new(robot.clone(), 0, 0),
-        legs,
-        source_seq: 0,
-    }
-}
-
 #[test]
 fn driving_at_a_step_detects_it_on_the_front_legs_only() {
     let c = Config::default();
@@ -26,13 +18,10 @@ fn driving_at_a_step_detects_it_on_the_front_legs_only() {
     .unwrap();
     let mut sensing = Sensing::new(&c);
     let mut control = LegControl::new(&c);
-    let robot = proto::RobotId::new(c.robot.id.clone()).unwrap();
     let dt = plant.time_step_s();
-    let drive = commands(
-        &robot,
-        std::array::from_fn(|_| proto::LegCommand::Drive { wheel_rad_s: 2.0 }),
-    );
-    let brake = commands(&robot, std::array::from_fn(|_| proto::LegCommand::Brake));
+    let drive: [proto::LegCommand; 4] =
+        std::array::from_fn(|_| proto::LegCommand::Drive { wheel_rad_s: 2.0 });
+    let brake: [proto::LegCommand; 4] = std::array::from_fn(|_| proto::LegCommand::Brake);
     let mut cmd = &brake;
     let mut detected: Option<(f64, Vec<LegId>, f64)> = None;
     for k in 0..(8.0 / dt) as u64 {
