@@ -17,7 +17,7 @@ use tokio::sync::{mpsc, watch};
 use hwlv_protocol as proto;
 use hwlv_sim::{Config, Plant, Terrain};
 
-use crate::leg_control::LegControl;
+use crate::leg_control::{CommandPairing, LegControl};
 use crate::logger::{Logger, LoggerCounts};
 use crate::metrics::{ClimbMetrics, ClimbObserver};
 use crate::net::open_loopback_mesh;
@@ -289,13 +289,9 @@ pub async fn start_planner(
     .await
 }
 
-/// Leg control: a state in, and the commands the planner computed from the state before it;
-/// joint targets out.
-///
-/// The planner works on state k while leg control answers it with the commands of state k−1
-/// (a command latency of one tick, 1 ms, as on a robot whose planner runs beside its servo
-/// loop): the planner is off the loop's critical path, which is plant → sensing → leg control
-/// → plant. The first state leg control sees has no commands before it: the legs hold.
+/// Leg control: a state in, and the commands the planner computed from the state before it
+/// ([`CommandPairing`]: a command latency of one tick, 1 ms, as on a robot whose planner runs
+/// beside its servo loop); joint targets out.
 pub async fn start_leg_control(
     session: &zenoh::Session,
     config: &Config,
@@ -312,37 +308,22 @@ pub async fn start_leg_control(
         let (_a, _b) = (sub_s, sub_c);
         wait_matched(&out).await;
         let (mut fs, mut fc) = (proto::SeqFilter::new(), proto::SeqFilter::new());
-        let mut states: std::collections::BTreeMap<u64, proto::SensingState> = Default::default();
-        let mut commands: std::collections::BTreeMap<u64, proto::LegCommands> = Default::default();
-        let mut answered_any = false;
+        let mut pairing = CommandPairing::default();
         loop {
             tokio::select! {
                 _ = stop.changed() => break,
                 Some(bytes) = rx_s.recv() => {
                     if let Some(proto::Message::SensingState(s)) = decode_for(&robot, &bytes) {
-                        if fs.accept(&s.header).is_accepted() { states.insert(s.header.seq, s); }
+                        if fs.accept(&s.header).is_accepted() { pairing.push_state(s); }
                     }
                 }
                 Some(bytes) = rx_c.recv() => {
                     if let Some(proto::Message::LegCommands(c)) = decode_for(&robot, &bytes) {
-                        if fc.accept(&c.header).is_accepted() { commands.insert(c.source_seq, c); }
+                        if fc.accept(&c.header).is_accepted() { pairing.push_commands(c); }
                     }
                 }
             }
-            // Answer every state whose previous state's commands have arrived, oldest first.
-            while let Some((&seq, _)) = states.iter().next() {
-                let cmds = if answered_any {
-                    let Some(c) = commands.remove(&seq.saturating_sub(1)) else {
-                        break;
-                    };
-                    c.legs
-                } else {
-                    answered_any = true;
-                    Default::default()
-                };
-                let Some(state) = states.remove(&seq) else {
-                    break;
-                };
+            while let Some((state, cmds)) = pairing.answerable() {
                 let targets = core.step(&state, &cmds, dt);
                 if put(&out, &proto::Message::JointTargets(targets))
                     .await
@@ -350,7 +331,6 @@ pub async fn start_leg_control(
                 {
                     return;
                 }
-                commands.retain(|s, _| *s >= seq);
             }
         }
     }))
@@ -734,16 +714,19 @@ pub fn run_direct_observed(
     let steps = (seconds / dt).round() as u64;
     let mut linger = (linger_s / dt).round() as u64;
     let wall = Instant::now();
-    // Leg control answers each state with the commands of the state before (see
-    // `start_leg_control`); on the first, the legs hold.
-    let mut previous: [proto::LegCommand; 4] = Default::default();
+    // Leg control answers each state with the commands of the state before, as over zenoh.
+    let mut pairing = CommandPairing::default();
     for _ in 0..steps {
         let readings = plant.sensors();
         let s = sensing.step(&readings);
-        let t = control.step(&s, &previous, dt);
+        pairing.push_state(s.clone());
+        let t = match pairing.answerable() {
+            Some((state, c)) => control.step(&state, &c, dt),
+            None => anyhow::bail!("leg control had no commands for state {}", s.header.seq),
+        };
         let (cmds, status) = planner.step(&s);
         report.record(&status);
-        previous = cmds.legs.clone();
+        pairing.push_commands(cmds.clone());
         plant.set_targets(&t.legs);
         plant.step();
         report.ticks += 1;

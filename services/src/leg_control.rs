@@ -43,6 +43,54 @@ pub struct LegControlCounts {
     pub refused: u64,
 }
 
+/// Which planner commands leg control answers each sensing state with: state k takes the
+/// commands the planner computed from state k−1, so that the planner works beside leg control,
+/// off the loop's critical path (plant → sensing → leg control → plant). The first state has no
+/// commands before it: the legs hold. Commands come in the order of their states; once newer ones
+/// have arrived, those of the state before the oldest waiting one were lost, and that state goes
+/// unanswered (the plant reuses its last targets for it).
+#[derive(Clone, Debug, Default)]
+pub struct CommandPairing {
+    states: std::collections::BTreeMap<u64, proto::SensingState>,
+    commands: std::collections::BTreeMap<u64, [proto::LegCommand; 4]>,
+    answered_any: bool,
+}
+
+impl CommandPairing {
+    /// A fresh sensing state (already filtered by sequence number).
+    pub fn push_state(&mut self, s: proto::SensingState) {
+        self.states.insert(s.header.seq, s);
+    }
+
+    /// Fresh planner commands (already filtered by sequence number).
+    pub fn push_commands(&mut self, c: proto::LegCommands) {
+        self.commands.insert(c.source_seq, c.legs);
+    }
+
+    /// The oldest state that can be answered now, with its commands; `None` until one can.
+    pub fn answerable(&mut self) -> Option<(proto::SensingState, [proto::LegCommand; 4])> {
+        loop {
+            let (&seq, _) = self.states.iter().next()?;
+            let cmds = if self.answered_any {
+                match self.commands.remove(&seq.saturating_sub(1)) {
+                    Some(c) => c,
+                    None if self.commands.keys().any(|k| *k >= seq) => {
+                        self.states.remove(&seq);
+                        continue;
+                    }
+                    None => return None,
+                }
+            } else {
+                self.answered_any = true;
+                Default::default()
+            };
+            let state = self.states.remove(&seq)?;
+            self.commands.retain(|k, _| *k >= seq);
+            return Some((state, cmds));
+        }
+    }
+}
+
 /// The leg control core.
 #[derive(Clone, Debug)]
 pub struct LegControl {
@@ -394,6 +442,59 @@ mod tests {
             pitch_rad: 0.0,
             source_seq: 1,
         }
+    }
+
+    fn state(seq: u64) -> proto::SensingState {
+        let mut s = sensing(&Config::default());
+        s.header.seq = seq;
+        s
+    }
+
+    fn commands_of(source_seq: u64, wheel_rad_s: f64) -> proto::LegCommands {
+        proto::LegCommands {
+            header: proto::Header::new(proto::RobotId::new("t").unwrap(), source_seq, 0),
+            legs: std::array::from_fn(|_| proto::LegCommand::Drive { wheel_rad_s }),
+            source_seq,
+        }
+    }
+
+    #[test]
+    fn each_state_takes_the_commands_of_the_state_before() {
+        let mut p = CommandPairing::default();
+        p.push_state(state(1));
+        // The first state holds: no commands came before it.
+        let (s, c) = p.answerable().unwrap();
+        assert_eq!((s.header.seq, c), (1, Default::default()));
+        p.push_state(state(2));
+        assert!(
+            p.answerable().is_none(),
+            "waits for the commands of state 1"
+        );
+        p.push_commands(commands_of(1, 1.0));
+        p.push_commands(commands_of(2, 2.0));
+        let (s, c) = p.answerable().unwrap();
+        assert_eq!(s.header.seq, 2);
+        assert_eq!(c[0], proto::LegCommand::Drive { wheel_rad_s: 1.0 });
+        p.push_state(state(3));
+        let (s, c) = p.answerable().unwrap();
+        assert_eq!(s.header.seq, 3);
+        assert_eq!(c[0], proto::LegCommand::Drive { wheel_rad_s: 2.0 });
+        assert!(p.answerable().is_none());
+    }
+
+    #[test]
+    fn a_state_whose_commands_were_lost_goes_unanswered() {
+        let mut p = CommandPairing::default();
+        p.push_state(state(1));
+        p.answerable().unwrap();
+        // The commands of state 1 never come; those of state 2 do.
+        p.push_state(state(2));
+        p.push_state(state(3));
+        p.push_commands(commands_of(2, 2.0));
+        let (s, c) = p.answerable().unwrap();
+        assert_eq!(s.header.seq, 3, "state 2 is skipped");
+        assert_eq!(c[0], proto::LegCommand::Drive { wheel_rad_s: 2.0 });
+        assert!(p.answerable().is_none());
     }
 
     #[test]
