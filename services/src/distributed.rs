@@ -720,13 +720,13 @@ pub fn run_direct_observed(
         let readings = plant.sensors();
         let s = sensing.step(&readings);
         pairing.push_state(s.clone());
+        let (cmds, status) = planner.step(&s);
+        report.record(&status);
+        pairing.push_commands(cmds.clone());
         let t = match pairing.answerable() {
             Some((state, c)) => control.step(&state, &c, dt),
             None => anyhow::bail!("leg control had no commands for state {}", s.header.seq),
         };
-        let (cmds, status) = planner.step(&s);
-        report.record(&status);
-        pairing.push_commands(cmds.clone());
         plant.set_targets(&t.legs);
         plant.step();
         report.ticks += 1;

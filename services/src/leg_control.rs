@@ -46,7 +46,8 @@ pub struct LegControlCounts {
 /// Which planner commands leg control answers each sensing state with: state k takes the
 /// commands the planner computed from state k−1, so that the planner works beside leg control,
 /// off the loop's critical path (plant → sensing → leg control → plant). The first state has no
-/// commands before it: the legs hold. Commands come in the order of their states; once newer ones
+/// commands before it: the legs hold, once the planner has answered that state (it is up).
+/// Commands come in the order of their states; once newer ones
 /// have arrived, those of the state before the oldest waiting one were lost, and that state goes
 /// unanswered (the plant reuses its last targets for it).
 #[derive(Clone, Debug, Default)]
@@ -81,6 +82,15 @@ impl CommandPairing {
                     None => return None,
                 }
             } else {
+                // The first answer holds, but only once the planner has answered the same state:
+                // then the planner is up, and the next state's commands will come.
+                if !self.commands.contains_key(&seq) {
+                    if self.commands.keys().any(|k| *k > seq) {
+                        self.states.remove(&seq);
+                        continue;
+                    }
+                    return None;
+                }
                 self.answered_any = true;
                 Default::default()
             };
@@ -462,20 +472,21 @@ mod tests {
     fn each_state_takes_the_commands_of_the_state_before() {
         let mut p = CommandPairing::default();
         p.push_state(state(1));
+        assert!(p.answerable().is_none(), "waits until the planner is up");
+        p.push_commands(commands_of(1, 1.0));
         // The first state holds: no commands came before it.
         let (s, c) = p.answerable().unwrap();
         assert_eq!((s.header.seq, c), (1, Default::default()));
         p.push_state(state(2));
-        assert!(
-            p.answerable().is_none(),
-            "waits for the commands of state 1"
-        );
-        p.push_commands(commands_of(1, 1.0));
-        p.push_commands(commands_of(2, 2.0));
+        p.push_state(state(3));
         let (s, c) = p.answerable().unwrap();
         assert_eq!(s.header.seq, 2);
         assert_eq!(c[0], proto::LegCommand::Drive { wheel_rad_s: 1.0 });
-        p.push_state(state(3));
+        assert!(
+            p.answerable().is_none(),
+            "waits for the commands of state 2"
+        );
+        p.push_commands(commands_of(2, 2.0));
         let (s, c) = p.answerable().unwrap();
         assert_eq!(s.header.seq, 3);
         assert_eq!(c[0], proto::LegCommand::Drive { wheel_rad_s: 2.0 });
@@ -484,16 +495,30 @@ mod tests {
 
     #[test]
     fn a_state_whose_commands_were_lost_goes_unanswered() {
+        // The planner came up after state 1: its first commands are those of state 2.
         let mut p = CommandPairing::default();
         p.push_state(state(1));
-        p.answerable().unwrap();
-        // The commands of state 1 never come; those of state 2 do.
         p.push_state(state(2));
-        p.push_state(state(3));
-        p.push_commands(commands_of(2, 2.0));
+        p.push_commands(commands_of(2, 1.0));
         let (s, c) = p.answerable().unwrap();
-        assert_eq!(s.header.seq, 3, "state 2 is skipped");
-        assert_eq!(c[0], proto::LegCommand::Drive { wheel_rad_s: 2.0 });
+        assert_eq!(
+            (s.header.seq, c),
+            (2, Default::default()),
+            "state 1 is skipped"
+        );
+        // Later, the commands of state 2 are lost on the way; those of state 3 come.
+        let mut p = CommandPairing::default();
+        p.push_state(state(1));
+        p.push_commands(commands_of(1, 1.0));
+        p.answerable().unwrap();
+        p.push_state(state(2));
+        p.answerable().unwrap();
+        p.push_state(state(3));
+        p.push_state(state(4));
+        p.push_commands(commands_of(3, 3.0));
+        let (s, c) = p.answerable().unwrap();
+        assert_eq!(s.header.seq, 4, "state 3 is skipped");
+        assert_eq!(c[0], proto::LegCommand::Drive { wheel_rad_s: 3.0 });
         assert!(p.answerable().is_none());
     }
 

@@ -130,3 +130,65 @@ async fn a_short_realtime_run_keeps_wall_clock_pace() {
         100.0 * report.missed_ticks as f64 / report.ticks as f64
     );
 }
+
+/// The plant starts when leg control answers its first reading; leg control holds the legs on
+/// that first answer (no commands came before it), but gives it only once the planner has
+/// answered the same reading. A planner that comes up late therefore delays the start, and no
+/// tick of the run waits for it past the plant's bound.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_planner_that_starts_late_costs_no_tick() {
+    use hwlv_services::distributed::{run_plant, start_leg_control, start_planner, start_sensing};
+    let c = Config::default();
+    let robot = RobotId::new(c.robot.id.clone()).unwrap();
+    let terrain = Terrain::flat(c.terrain.ground_size_m);
+    let mut sessions = hwlv_services::net::open_loopback_mesh(4)
+        .await
+        .unwrap()
+        .into_iter();
+    let mut next = || sessions.next().unwrap();
+    let (plant_s, sensing_s, planner_s, control_s) = (next(), next(), next(), next());
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let sensing = start_sensing(&sensing_s, &c, &robot, stop_rx.clone())
+        .await
+        .unwrap();
+    let control = start_leg_control(&control_s, &c, &robot, stop_rx.clone())
+        .await
+        .unwrap();
+    let max_wait = Duration::from_millis(200);
+    let plant = {
+        let (c, terrain) = (c.clone(), terrain.clone());
+        tokio::spawn(async move {
+            let r = run_plant(
+                &plant_s,
+                &c,
+                &terrain,
+                1.0,
+                Clock::Lockstep { max_wait },
+                &Interrupt::new(),
+            )
+            .await;
+            (r, plant_s)
+        })
+    };
+    // Until well after the plant has stopped waiting for a recorder (there is none), longer
+    // than several of its bounds.
+    tokio::time::sleep(hwlv_services::distributed::RECORDER_WAIT + Duration::from_millis(1500))
+        .await;
+    let planner = start_planner(&planner_s, &c, &robot, stop_rx.clone())
+        .await
+        .unwrap();
+    let (report, plant_s) = tokio::time::timeout(Duration::from_secs(120), plant)
+        .await
+        .expect("the run finished in time")
+        .unwrap();
+    let report = report.unwrap();
+    let _ = stop_tx.send(true);
+    for t in [sensing, control, planner] {
+        let _ = tokio::time::timeout(Duration::from_secs(2), t).await;
+    }
+    for s in [plant_s, sensing_s, planner_s, control_s] {
+        s.close().await.unwrap();
+    }
+    assert_eq!(report.ticks, 1000);
+    assert_eq!(report.missed_ticks, 0, "{report:?}");
+}
