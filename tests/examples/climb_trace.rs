@@ -4,7 +4,7 @@
 //! `cargo run --release -p hwlv-tests --example climb_trace -- HEIGHT [SECONDS] [STEP_X]`
 #![allow(clippy::unwrap_used)]
 
-use hwlv_services::leg_control::LegControl;
+use hwlv_services::leg_control::{CommandPairing, LegControl};
 use hwlv_services::metrics::ClimbObserver;
 use hwlv_services::planner::GaitPlanner;
 use hwlv_services::sensing::Sensing;
@@ -47,12 +47,14 @@ fn main() {
         .map(|v| v.parse().unwrap());
     let mut min_mos = f64::INFINITY;
     // As in `run_direct`: leg control answers each state with the commands of the one before.
-    let mut previous: [hwlv_protocol::LegCommand; 4] = Default::default();
+    let mut pairing = CommandPairing::default();
     for _ in 0..(seconds / dt) as u64 {
         let s = sensing.step(&plant.sensors());
-        let t = control.step(&s, &previous, dt);
+        pairing.push_state(s.clone());
         let (cmds, status) = planner.step(&s);
-        previous = cmds.legs.clone();
+        pairing.push_commands(cmds);
+        let (state, c) = pairing.answerable().unwrap();
+        let t = control.step(&state, &c, dt);
         plant.set_targets(&t.legs);
         plant.step();
         let truth = plant.truth();
