@@ -719,14 +719,15 @@ pub fn run_direct_observed(
     for _ in 0..steps {
         let readings = plant.sensors();
         let s = sensing.step(&readings);
-        pairing.push_state(s.clone());
         let (cmds, status) = planner.step(&s);
         report.record(&status);
+        let seq = s.header.seq;
+        pairing.push_state(s);
         pairing.push_commands(cmds.clone());
-        let t = match pairing.answerable() {
-            Some((state, c)) => control.step(&state, &c, dt),
-            None => anyhow::bail!("leg control had no commands for state {}", s.header.seq),
+        let Some((s, c)) = pairing.answerable() else {
+            anyhow::bail!("leg control had no commands for state {seq}");
         };
+        let t = control.step(&s, &c, dt);
         plant.set_targets(&t.legs);
         plant.step();
         report.ticks += 1;

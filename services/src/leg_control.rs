@@ -47,9 +47,9 @@ pub struct LegControlCounts {
 /// commands the planner computed from state k−1, so that the planner works beside leg control,
 /// off the loop's critical path (plant → sensing → leg control → plant). The first state has no
 /// commands before it: the legs hold, once the planner has answered that state (it is up).
-/// Commands come in the order of their states; once newer ones
-/// have arrived, those of the state before the oldest waiting one were lost, and that state goes
-/// unanswered (the plant reuses its last targets for it).
+/// Commands come in the order of their states; once newer ones have arrived, those the oldest
+/// waiting state needs were lost, and that state goes unanswered (the plant reuses its last
+/// targets for it).
 #[derive(Clone, Debug, Default)]
 pub struct CommandPairing {
     states: std::collections::BTreeMap<u64, proto::SensingState>,
@@ -72,28 +72,26 @@ impl CommandPairing {
     pub fn answerable(&mut self) -> Option<(proto::SensingState, [proto::LegCommand; 4])> {
         loop {
             let (&seq, _) = self.states.iter().next()?;
-            let cmds = if self.answered_any {
-                match self.commands.remove(&seq.saturating_sub(1)) {
-                    Some(c) => c,
-                    None if self.commands.keys().any(|k| *k >= seq) => {
-                        self.states.remove(&seq);
-                        continue;
-                    }
-                    None => return None,
-                }
+            // State k takes the commands of state k−1. The first one holds, but only once the
+            // planner has answered that very state: then it is up, and the next ones will come.
+            let needed = if self.answered_any {
+                seq.saturating_sub(1)
             } else {
-                // The first answer holds, but only once the planner has answered the same state:
-                // then the planner is up, and the next state's commands will come.
-                if !self.commands.contains_key(&seq) {
-                    if self.commands.keys().any(|k| *k > seq) {
-                        self.states.remove(&seq);
-                        continue;
-                    }
-                    return None;
+                seq
+            };
+            let Some(found) = self.commands.get(&needed) else {
+                if self.commands.keys().any(|k| *k > needed) {
+                    self.states.remove(&seq);
+                    continue;
                 }
-                self.answered_any = true;
+                return None;
+            };
+            let cmds = if self.answered_any {
+                found.clone()
+            } else {
                 Default::default()
             };
+            self.answered_any = true;
             let state = self.states.remove(&seq)?;
             self.commands.retain(|k, _| *k >= seq);
             return Some((state, cmds));

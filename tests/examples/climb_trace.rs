@@ -50,11 +50,11 @@ fn main() {
     let mut pairing = CommandPairing::default();
     for _ in 0..(seconds / dt) as u64 {
         let s = sensing.step(&plant.sensors());
-        pairing.push_state(s.clone());
         let (cmds, status) = planner.step(&s);
+        pairing.push_state(s);
         pairing.push_commands(cmds);
-        let (state, c) = pairing.answerable().unwrap();
-        let t = control.step(&state, &c, dt);
+        let (s, c) = pairing.answerable().unwrap();
+        let t = control.step(&s, &c, dt);
         plant.set_targets(&t.legs);
         plant.step();
         let truth = plant.truth();
