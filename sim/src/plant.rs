@@ -923,13 +923,16 @@ impl Plant {
             .collect()
     }
 
-    /// The colliders other than wheels in active contact with the terrain (no allocation: this
-    /// runs every tick for the truth).
+    /// The colliders other than wheels touching the terrain: their contact carried force in the
+    /// last step (rapier's active contacts also include speculative ones up to its prediction
+    /// distance, 2 cm, before the bodies meet). No allocation: this runs every tick for the truth.
     fn non_wheel_terrain_contacts(&self) -> impl Iterator<Item = ColliderHandle> + '_ {
         self.terrain_colliders.iter().flat_map(move |&t| {
             self.narrow_phase
                 .contact_pairs_with(t)
-                .filter(|pair| pair.has_any_active_contact())
+                .filter(|pair| {
+                    pair.has_any_active_contact() && pair.total_impulse_magnitude() > 0.0
+                })
                 .map(move |pair| {
                     if pair.collider1 == t {
                         pair.collider2

@@ -79,6 +79,8 @@ pub struct GaitPlanner {
     land_y: f64,
     /// The chassis shift that re-centres the stance after a climb, in {W}.
     recentre_shift: Vector3<f64>,
+    /// How far the support legs raised the chassis for the free leg to reach over the edge.
+    edge_raise: Vector3<f64>,
     /// When the chassis lowering for a touchdown out of reach ends, and the support legs' mean
     /// ankle z in {P} when it began.
     lowering_until: Option<f64>,
@@ -138,6 +140,7 @@ impl GaitPlanner {
             lowering_until: None,
             lower_ref_z: 0.0,
             recentre_shift: Vector3::zeros(),
+            edge_raise: Vector3::zeros(),
             land_y: 0.0,
             pre_shifts: 0,
             pre_shift_step: Vector3::zeros(),
@@ -474,18 +477,7 @@ impl GaitPlanner {
         };
         self.enter(Phase::Redistributing, format!("optimise support for {leg}"));
         let angles = self.angles(s);
-        // A support wheel that also pressed the face stays where it is, or moves back; one on
-        // the step keeps edge_margin_m of tread behind it.
-        let margin = self.config.gait.edge_margin_m;
-        let limits: [(f64, f64); 4] = std::array::from_fn(|i| {
-            let x = s.legs[i].ankle_platform_m[0];
-            let hi = self.face_x[i].map_or(f64::INFINITY, |f| f.min(x));
-            let lo = self.tread_m[i].map_or(f64::NEG_INFINITY, |(t, travel)| {
-                let tread = t + s.legs[i].wheel_travel_m - travel;
-                x - (tread - margin)
-            });
-            (lo, hi)
-        });
+        let limits = self.support_limits(s);
         let mut plan = match plan_support_with(
             &self.config,
             &self.model,
@@ -527,6 +519,22 @@ impl GaitPlanner {
         self.pre_shift_until = None;
         self.until = self.now + self.motion_time(longest, self.config.gait.relocate_speed_m_s);
         self.enter(Phase::RelocatingSupport, note);
+    }
+
+    /// Limits on each support leg's x in {P} for the support plan: a wheel that also pressed
+    /// the face stays where it is, or moves back; one on the step keeps edge_margin_m of tread
+    /// behind it.
+    fn support_limits(&self, s: &proto::SensingState) -> [(f64, f64); 4] {
+        let margin = self.config.gait.edge_margin_m;
+        std::array::from_fn(|i| {
+            let x = s.legs[i].ankle_platform_m[0];
+            let hi = self.face_x[i].map_or(f64::INFINITY, |f| f.min(x));
+            let lo = self.tread_m[i].map_or(f64::NEG_INFINITY, |(t, travel)| {
+                let tread = t + s.legs[i].wheel_travel_m - travel;
+                x - (tread - margin)
+            });
+            (lo, hi)
+        })
     }
 
     /// How far the whole robot's CoG moves in x when the free leg goes from where it stands to
@@ -864,17 +872,95 @@ impl GaitPlanner {
             return self.hold_all();
         };
         if self.now >= self.until {
-            if self.stage == 0 {
-                self.stage = 1;
-                let a = self.targets[leg.index()].unwrap_or_else(|| Self::ankle(s, leg));
-                self.targets[leg.index()] = Some(a + Vector3::new(g.over_edge_m, 0.0, 0.0));
-                self.until = self.now + self.motion_time(g.over_edge_m, g.free_leg_speed_m_s);
-            } else {
-                self.lowest = (f64::INFINITY, self.now);
-                self.enter(Phase::Touchdown, format!("{leg} over the edge; lowering"));
+            match self.stage {
+                0 => {
+                    let top = self.targets[leg.index()].unwrap_or_else(|| Self::ankle(s, leg));
+                    let ahead = top + Vector3::new(g.over_edge_m, 0.0, 0.0);
+                    // Over the edge the leg also moves back out towards where it keeps its
+                    // place over the ground (`land_y`), as far as it reaches on the way.
+                    let out = [1.0, 0.75, 0.5, 0.25, 0.0].into_iter().find_map(|f| {
+                        let o = ahead + Vector3::new(0.0, f * (self.land_y - top.y), 0.0);
+                        self.path_reachable(leg, &top, &o).then_some(o)
+                    });
+                    let over = match out {
+                        Some(o) => o,
+                        None => match self.raise_for_path(s, leg, &top, &ahead) {
+                            // Folded high over its hip the leg cannot reach forward: the
+                            // support legs raise the chassis until it can (a rear leg on a
+                            // high step).
+                            Some(raise) => {
+                                self.stage = 2;
+                                self.edge_raise = Vector3::new(0.0, 0.0, raise);
+                                self.until = self.now + self.motion_time(raise, g.shift_speed_m_s);
+                                self.push_event(format!(
+                                    "{leg} out of reach over the edge: the chassis rises {raise:.3} m"
+                                ));
+                                return self.shift_all(self.edge_raise);
+                            }
+                            // Stretched: leg control takes it as far as it reaches.
+                            None => ahead,
+                        },
+                    };
+                    self.stage = 1;
+                    self.targets[leg.index()] = Some(over);
+                    self.until =
+                        self.now + self.motion_time((over - top).norm(), g.free_leg_speed_m_s);
+                }
+                2 => {
+                    // Raised: the free leg kept its place in {W}, so it and the ground it
+                    // started from are lower in {P} by the raise.
+                    let d = self.edge_raise;
+                    self.ground_z -= d.z;
+                    if let Some(t) = self.targets[leg.index()].as_mut() {
+                        *t -= d;
+                    }
+                    self.stage = 0;
+                    self.until = self.now;
+                }
+                _ => {
+                    self.lowest = (f64::INFINITY, self.now);
+                    self.enter(Phase::Touchdown, format!("{leg} over the edge; lowering"));
+                }
             }
+        } else if self.stage == 2 {
+            return self.shift_all(self.edge_raise);
         }
         self.hold_all()
+    }
+
+    /// Whether the leg reaches every point of the straight path `from` → `to` in {P}.
+    fn path_reachable(&self, leg: LegId, from: &Point3<f64>, to: &Point3<f64>) -> bool {
+        const SAMPLES: u32 = 16;
+        let g = self.model.leg(leg);
+        (0..=SAMPLES).all(|k| {
+            let p = from + (to - from) * (k as f64 / SAMPLES as f64);
+            g.inverse(&p, 0.0).is_ok()
+        })
+    }
+
+    /// The least chassis raise, in 5 mm steps up to `gait.max_raise_m`, after which the free
+    /// leg reaches the path `from` → `to` (lower in {P} by the raise) and every support leg
+    /// still reaches its contact with the knee margin.
+    fn raise_for_path(
+        &self,
+        s: &proto::SensingState,
+        leg: LegId,
+        from: &Point3<f64>,
+        to: &Point3<f64>,
+    ) -> Option<f64> {
+        const STEP_M: f64 = 0.005;
+        let margin = self.config.planner.knee_margin_deg.to_radians();
+        let steps = (self.config.gait.max_raise_m / STEP_M).floor() as u32;
+        (1..=steps).map(|k| k as f64 * STEP_M).find(|&raise| {
+            let d = Vector3::new(0.0, 0.0, raise);
+            self.path_reachable(leg, &(from - d), &(to - d))
+                && LegId::ALL.into_iter().filter(|l| *l != leg).all(|l| {
+                    self.model
+                        .leg(l)
+                        .inverse(&(Self::ankle(s, l) - d), margin)
+                        .is_ok()
+                })
+        })
     }
 
     fn touchdown(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
@@ -1124,19 +1210,95 @@ impl GaitPlanner {
             .collect();
         let step = climbed.iter().sum::<f64>() / climbed.len().max(1) as f64;
         let up: [f64; 4] = std::array::from_fn(|i| if self.climbed[i] { step } else { 0.0 });
-        // Nominal height over the lowest ground any leg stands on.
+        // Nominal height over the lowest ground any leg stands on, raised while the legs stand
+        // at different heights.
         let base = up.iter().copied().fold(f64::INFINITY, f64::min);
+        let at = |raise: f64| -> [Point3<f64>; 4] {
+            std::array::from_fn(|i| {
+                let a = Self::ankle(s, LegId::ALL[i]);
+                Point3::new(a.x, a.y, nominal[i].z + up[i] - base - raise)
+            })
+        };
+        let raise = self.posture_raise(s, &at);
         let mut longest: f64 = 0.0;
-        for l in LegId::ALL {
-            let i = l.index();
-            let a = Self::ankle(s, l);
-            let target = Point3::new(a.x, a.y, nominal[i].z + up[i] - base);
-            longest = longest.max((target.z - a.z).abs());
+        for (i, target) in at(raise).into_iter().enumerate() {
+            let a = Self::ankle(s, LegId::ALL[i]);
+            longest = longest.max((target - a).norm());
             self.targets[i] = Some(target);
         }
         self.until = self.now + self.motion_time(longest, g.free_leg_speed_m_s);
         self.stage = 2;
-        self.push_event("chassis level at nominal height".into());
+        self.push_event(if raise > 0.0 {
+            format!("chassis level, {raise:.3} m above nominal height")
+        } else {
+            "chassis level at nominal height".into()
+        });
+    }
+
+    /// The chassis raise in [0, `gait.max_raise_m`] (5 mm steps) for the posture `at(raise)`:
+    /// the least for which the support plan of every leg that may lift next succeeds from
+    /// that posture and from 5 mm lower. Where none does, or no leg lifts next, the raise that
+    /// leaves the most x reach, with the knee margin, to the leg with the least (the smaller of
+    /// its reach behind and ahead of its x); legs at one height get 0 (raising only shortens
+    /// their reach), a leg folded on a high step gains reach as the chassis rises while the
+    /// legs below lose it.
+    fn posture_raise(&self, s: &proto::SensingState, at: &impl Fn(f64) -> [Point3<f64>; 4]) -> f64 {
+        const STEP_M: f64 = 0.005;
+        let margin = self.config.planner.knee_margin_deg.to_radians();
+        let limits = self.support_limits(s);
+        let next: Vec<LegId> = LegId::ALL
+            .into_iter()
+            .filter(|l| self.may_detect(*l))
+            .collect();
+        let steps = (self.config.gait.max_raise_m / STEP_M).floor() as u32;
+        let raises: Vec<f64> = (0..=steps).map(|k| k as f64 * STEP_M).collect();
+        let plans_ok = |raise: f64| {
+            let ankles = at(raise);
+            let angles: [JointAngles; 4] = std::array::from_fn(|i| {
+                self.model.legs[i]
+                    .inverse_or_nearest(&ankles[i], 0.0)
+                    .map_or(self.model.legs[i].nominal, |q| q.angles)
+            });
+            next.iter().all(|leg| {
+                plan_support_with(
+                    &self.config,
+                    &self.model,
+                    *leg,
+                    self.config.planner.bounds,
+                    &angles,
+                    &limits,
+                )
+                .is_ok()
+            })
+        };
+        // Robustly: also from 5 mm lower (the springs and servos sag a few millimetres under
+        // load before the lift).
+        if let Some(r) = raises
+            .iter()
+            .copied()
+            .find(|r| !next.is_empty() && plans_ok(*r) && plans_ok(*r - STEP_M))
+        {
+            return r;
+        }
+        let least_reach = |raise: f64| {
+            at(raise)
+                .iter()
+                .zip(&self.model.legs)
+                .map(|(a, leg)| {
+                    leg.reachable_x_range(a, margin)
+                        .map_or(f64::NEG_INFINITY, |(lo, hi)| (a.x - lo).min(hi - a.x))
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        let mut best = (least_reach(0.0), 0.0);
+        for &raise in &raises[1..] {
+            let reach = least_reach(raise);
+            // Strictly better only: ties stay at the lower chassis.
+            if reach > best.0 + 1e-6 {
+                best = (reach, raise);
+            }
+        }
+        best.1
     }
 
     /// Posture after a climb: the legs to their nominal depths, then the loads evened out (a
