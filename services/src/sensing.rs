@@ -76,7 +76,9 @@ impl Sensing {
             let fw = self.model.sensor.force_in_world(g, &q, roll, pitch, &d);
             let ankle_p = self.model.ankle_with_deflection(leg, &q, &d);
             let ankle_w = w_from_p * ankle_p;
-            let contact = fw.z > -self.hanging_n + self.contact_n;
+            // What the sensor reads with the wheel in the air at this pose (less when abducted).
+            let hanging = self.model.hanging_reading_n(leg, &q, roll, pitch);
+            let contact = fw.z > -hanging + self.contact_n;
             let pushed = fw.x < -self.threshold_n && contact;
             if pushed {
                 self.below_s[i] += dt;
@@ -86,7 +88,7 @@ impl Sensing {
             if contact {
                 // Ground normal = spring force + the weight below the spring.
                 points.push(Point2::new(ankle_w.x, ankle_w.y));
-                loads.push(fw.z + self.hanging_n);
+                loads.push(fw.z + hanging);
             }
             legs[i] = proto::LegSensing {
                 force_sensor_n: f4.into(),

@@ -173,6 +173,21 @@ impl RobotModel {
         (self.leg_masses.wheel_kg + self.leg_masses.sensor_kg / 2.0) * self.gravity_m_s2
     }
 
+    /// What an unloaded leg's sensor reads as F_z in {W}, negated, at joint angles `q` and this
+    /// chassis attitude: the hanging weight less its component along z4, which the 2-DoF sensor
+    /// does not sense (eq. 6). Upright it is [`Self::hanging_weight_n`]; 45° of abduction halves it.
+    pub fn hanging_reading_n(
+        &self,
+        leg: LegId,
+        q: &JointAngles,
+        roll_rad: f64,
+        pitch_rad: f64,
+    ) -> f64 {
+        let z4 =
+            crate::sensor::world_from_sensor(self.leg(leg), q, roll_rad, pitch_rad) * Vector3::z();
+        self.hanging_weight_n() * (1.0 - z4.z * z4.z)
+    }
+
     /// The distance from the sensor's torsion pivot to the ankle at rest, `r + L0`.
     pub fn sensor_arm_at_rest_m(&self) -> f64 {
         self.sensor.lever_m + self.sensor.rest_length_m
@@ -195,6 +210,19 @@ impl RobotModel {
             slider_top: pivot + shank_dir * self.sensor.lever_m,
             ankle,
         }
+    }
+
+    /// The distance in x and z of {P} from `edge` (a line across the leg's plane, such as a
+    /// step's edge, given by its x and z) to the axes of the leg's thigh, shank and sensor, m.
+    pub fn links_distance_xz_m(&self, leg: LegId, q: &JointAngles, edge: &Point2<f64>) -> f64 {
+        let j = self.leg_joints(leg, q);
+        let xz = |p: &Point3<f64>| Point2::new(p.x, p.z);
+        let to_segment = |p: Point2<f64>, q: Point2<f64>| {
+            let d = q - p;
+            let t = ((edge - p).dot(&d) / d.norm_squared().max(1e-12)).clamp(0.0, 1.0);
+            (edge - (p + d * t)).norm()
+        };
+        to_segment(xz(&j.frame2), xz(&j.knee)).min(to_segment(xz(&j.knee), xz(&j.ankle)))
     }
 
     /// Where one leg's masses sit in {P}: the hip link halfway from {0} to {2}, the thigh at the
@@ -271,6 +299,42 @@ impl RobotModel {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn links_distance_to_an_edge_ahead_of_an_upright_shank() {
+        let m = RobotModel::from_config(&Config::default());
+        let leg = LegId::Leg1;
+        let q = m.nominal_angles()[leg.index()];
+        let j = m.leg_joints(leg, &q);
+        // The nominal shank is vertical: an edge 5 cm ahead of it, 10 cm above the ankle, is
+        // 5 cm from it (the thigh is farther).
+        let edge = Point2::new(j.ankle.x + 0.05, j.ankle.z + 0.10);
+        assert!((m.links_distance_xz_m(leg, &q, &edge) - 0.05).abs() < 1e-9);
+        // Below the ankle the nearest point of the links is the ankle itself.
+        let below = Point2::new(j.ankle.x + 0.03, j.ankle.z - 0.04);
+        assert!((m.links_distance_xz_m(leg, &q, &below) - 0.05).abs() < 1e-9);
+    }
+
+    #[test]
+    fn an_abducted_leg_reads_less_of_its_hanging_weight() {
+        let m = RobotModel::from_config(&Config::default());
+        let leg = LegId::Leg2;
+        let upright = m.nominal_angles()[leg.index()];
+        let w = m.hanging_weight_n();
+        assert!((m.hanging_reading_n(leg, &upright, 0.0, 0.0) - w).abs() < 1e-9);
+        let mut abducted = upright;
+        abducted[0] = 45f64.to_radians();
+        let r = m.hanging_reading_n(leg, &abducted, 0.0, 0.0);
+        assert!((r - 0.5 * w).abs() < 1e-9, "{r} of {w}");
+        // The sensor model agrees: the deflections the hanging weight causes, read back in {W}.
+        let g = m.leg(leg);
+        let hang = Vector3::new(0.0, 0.0, -w);
+        let d = m
+            .sensor
+            .deflection_from_world_force(g, &abducted, 0.0, 0.0, &hang);
+        let read = m.sensor.force_in_world(g, &abducted, 0.0, 0.0, &d);
+        assert!((read.z + r).abs() < 1e-9, "{read:?}");
+    }
 
     #[test]
     fn masses_match_the_paper() {
