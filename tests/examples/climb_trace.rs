@@ -26,22 +26,24 @@ fn main() {
     let seconds = args.get(1).copied().unwrap_or(200.0);
     let step_x = args.get(2).copied().unwrap_or(0.5);
     // HWLV_CONFIG=FILE replaces the embedded default.
-    let c = match std::env::var_os("HWLV_CONFIG") {
+    let cfg = match std::env::var_os("HWLV_CONFIG") {
         Some(f) => Config::from_file(std::path::Path::new(&f)).unwrap(),
         None => Config::default(),
     };
     let mut plant = Plant::new(
-        &c,
-        &Terrain::with_step(c.terrain.ground_size_m, step_x, height, 2.0),
+        &cfg,
+        &Terrain::with_step(cfg.terrain.ground_size_m, step_x, height, 2.0),
     )
     .unwrap();
-    let mut sensing = Sensing::new(&c);
-    let mut planner = GaitPlanner::new(&c).unwrap();
-    let mut control = LegControl::new(&c);
+    let mut sensing = Sensing::new(&cfg);
+    let mut planner = GaitPlanner::new(&cfg).unwrap();
+    let mut control = LegControl::new(&cfg);
     let dt = plant.time_step_s();
     let mut seen = 0;
     let mut last_contacts = 0;
     let mut observer = ClimbObserver::new(plant.model().total_weight_n());
+    let mut whole = ClimbObserver::new(plant.model().total_weight_n());
+    let mut ticks = 0u64;
     let trace_from: Option<f64> = std::env::var("HWLV_TRACE_FROM")
         .ok()
         .map(|v| v.parse().unwrap());
@@ -59,6 +61,8 @@ fn main() {
         plant.step();
         let truth = plant.truth();
         observer.observe(status.phase, status.lifted_leg, &truth);
+        whole.observe(status.phase, status.lifted_leg, &truth);
+        ticks += 1;
         if truth.terrain_contacts != last_contacts {
             println!(
                 "  !! {:.3} {:?} {:?}: {} terrain contacts by a body other than a wheel {:?}",
@@ -69,6 +73,38 @@ fn main() {
                 plant.terrain_contact_parts()
             );
             last_contacts = truth.terrain_contacts;
+            // The planner's model of how far each leg's links pass from the edge, at the true
+            // edge (level chassis assumed), beside what the plant found.
+            let ch = truth.chassis.position_m;
+            let clear: Vec<String> = LegId::ALL
+                .iter()
+                .map(|l| {
+                    let a = nalgebra::Point3::from(s.legs[l.index()].ankle_platform_m);
+                    let q = plant.model().leg(*l).inverse_or_nearest(&a, 0.0).unwrap();
+                    let edge = nalgebra::Point2::new(step_x - ch[0], height - ch[2]);
+                    let enc = hwlv_sim::kinematics::JointAngles::from(
+                        plant.sensors().legs[l.index()].joint_angles_rad,
+                    );
+                    // The truth: the knee (the shank body's origin) to the wheel centre.
+                    let lt = &truth.legs[l.index()].links;
+                    let (k, w) = (lt[2].position_m, lt[4].position_m);
+                    let (px, pz) = (step_x - k[0], height - k[2]);
+                    let (dx, dz) = (w[0] - k[0], w[2] - k[2]);
+                    let t = ((px * dx + pz * dz) / (dx * dx + dz * dz)).clamp(0.0, 1.0);
+                    let true_d = ((px - t * dx).powi(2) + (pz - t * dz).powi(2)).sqrt()
+                        - cfg.sim.link_radius_m;
+                    format!(
+                        "{l} {:.3} (true knee-wheel {true_d:.3}, encoders {:.3})",
+                        plant.model().links_distance_xz_m(*l, &q.angles, &edge)
+                            - cfg.sim.link_radius_m,
+                        plant.model().links_distance_xz_m(*l, &enc, &edge) - cfg.sim.link_radius_m
+                    )
+                })
+                .collect();
+            println!(
+                "       modelled clearance from the edge: {}",
+                clear.join(", ")
+            );
         }
         let _ = &mut min_mos;
         let now = s.header.sim_time_ns as f64 * 1e-9;
@@ -196,4 +232,12 @@ fn main() {
         }
     }
     println!("failure: {:?}", planner.failure());
+    let m = whole.metrics();
+    println!(
+        "whole run: {ticks} ticks, links on the terrain {} ticks ({:.1}%), min MoS {:?}, max imbalance {:?}",
+        m.non_wheel_contact_ticks,
+        100.0 * m.non_wheel_contact_ticks as f64 / ticks.max(1) as f64,
+        m.min_mos_m,
+        m.max_load_imbalance
+    );
 }

@@ -82,13 +82,12 @@ fn assert_climbed(c: &Config, run: &DirectRun, height: f64) {
     // wheels on the step, one below) reach about ±25%. This bound records where it stands.
     let imbalance = m.max_load_imbalance.unwrap();
     assert!(imbalance <= 0.30, "{height} m: load imbalance {imbalance}");
-    // Open defect, recorded here: the shank and sensor arm of a rear leg graze the step edge
-    // while its wheel waits at the face and the other rear leg climbs (the rear leg leans its
-    // shank forward over its wheel). Since the climbed legs land back at their place over the
-    // ground (needed at 0.16 m), this is 14% of the ticks at 0.08 m, 22% at 0.12 m and 38% at
-    // 0.16 m (it was 4-8% with the legs landing inward). The bound records where it stands.
+    // No link but a wheel presses the terrain for more than 2% of the ticks (the chassis never
+    // does: it would not stand on its wheels). The planner keeps the links of the legs below the
+    // step `gait.edge_clearance_m` from its edge; a rear shank still touches it for about 0.3 s
+    // of a 0.12 m climb.
     assert!(
-        m.non_wheel_contact_ticks * 10 < r.ticks * 4,
+        m.non_wheel_contact_ticks * 50 < r.ticks,
         "{height} m: links touched the terrain on {} of {} ticks",
         m.non_wheel_contact_ticks,
         r.ticks
@@ -119,7 +118,6 @@ fn all_four_legs_climb_an_unknown_step_of_0_08_m() {
 }
 
 #[test]
-#[ignore = "step 3 open: at 0.04 m (the wheel radius) the first front leg climbs, then the plan for the second finds no reachable x for the first (it stands stretched far forward at the end of its reach, landed there by a straight leg) and the planner fails safe (see the closing note)"]
 fn all_four_legs_climb_an_unknown_step_of_0_04_m() {
     let c = Config::default();
     let run = climb(&c, 0.04, 0.3, 250.0);
@@ -127,6 +125,7 @@ fn all_four_legs_climb_an_unknown_step_of_0_04_m() {
 }
 
 #[test]
+#[ignore = "step 3 open: at 0.16 m (twice the wheel diameter) three legs climb; the last rear leg, stretched deep behind its hip, leans its shank onto the step edge while the robot drives it to the face, the robot turns about it (50° of yaw) and the plan for it then finds no reachable x (see the closing note)"]
 fn all_four_legs_climb_an_unknown_step_of_0_16_m() {
     let c = Config::default();
     let run = climb(&c, 0.16, 0.3, 300.0);

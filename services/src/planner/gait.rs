@@ -79,8 +79,12 @@ pub struct GaitPlanner {
     land_y: f64,
     /// The chassis shift that re-centres the stance after a climb, in {W}.
     recentre_shift: Vector3<f64>,
-    /// How far the support legs raised the chassis for the free leg to reach over the edge.
-    edge_raise: Vector3<f64>,
+    /// How far the support legs moved the chassis up (or down) for the free leg to reach over
+    /// the edge.
+    edge_move: Vector3<f64>,
+    /// The chassis move up (or down) on four legs before the support plan, when the plan failed
+    /// at the height the chassis stood at; made at most once per lifted leg.
+    plan_move: Option<Vector3<f64>>,
     /// When the chassis lowering for a touchdown out of reach ends, and the support legs' mean
     /// ankle z in {P} when it began.
     lowering_until: Option<f64>,
@@ -140,7 +144,8 @@ impl GaitPlanner {
             lowering_until: None,
             lower_ref_z: 0.0,
             recentre_shift: Vector3::zeros(),
-            edge_raise: Vector3::zeros(),
+            edge_move: Vector3::zeros(),
+            plan_move: None,
             land_y: 0.0,
             pre_shifts: 0,
             pre_shift_step: Vector3::zeros(),
@@ -205,6 +210,9 @@ impl GaitPlanner {
         if phase == Phase::Driving {
             self.flagged_s = [0.0; 4];
         }
+        if phase == Phase::StepDetected {
+            self.plan_move = None;
+        }
         self.phase = phase;
         self.stage = 0;
         self.relax_t0 = None;
@@ -246,6 +254,21 @@ impl GaitPlanner {
                 .map(|x| x.angles)
                 .unwrap_or(self.model.legs[i].nominal)
         })
+    }
+
+    /// The leg's load: its sensed F_z in {W} plus what the sensor reads of the weight hanging
+    /// below the spring at the leg's pose (an abducted leg senses less of it), N. Zero in the
+    /// air.
+    fn load_n(&self, s: &proto::SensingState, leg: LegId) -> f64 {
+        let q = self
+            .model
+            .leg(leg)
+            .inverse_or_nearest(&Self::ankle(s, leg), 0.0);
+        let hanging = q.map_or(self.hanging_n, |q| {
+            self.model
+                .hanging_reading_n(leg, &q.angles, s.roll_rad, s.pitch_rad)
+        });
+        s.legs[leg.index()].force_world_n[2] + hanging
     }
 
     fn ankle(s: &proto::SensingState, leg: LegId) -> Point3<f64> {
@@ -340,7 +363,7 @@ impl GaitPlanner {
             Phase::Failed => self.failed_hold(s),
             Phase::Done | Phase::SafeHold => self.hold_all(),
             Phase::PostureAdjust => self.posture_adjust(s),
-            Phase::Redistributing => self.hold_all(),
+            Phase::Redistributing => self.moving_for_plan(s),
         }
     }
 
@@ -431,8 +454,11 @@ impl GaitPlanner {
         let g = &self.config.gait;
         let t = self.now - self.phase_t0;
         if t < g.stop_s {
+            // Only a leg that may meet the step now can be at its face: a rear leg reading a
+            // push while the front legs climb feels the traction stored in the stance.
             let threshold = self.config.detection.force_x_threshold_n;
-            for i in 0..4 {
+            let may: [bool; 4] = LegId::ALL.map(|l| self.may_detect(l));
+            for i in (0..4).filter(|i| may[*i]) {
                 let fx = s.legs[i].force_world_n[0];
                 if fx < -0.5 * threshold {
                     self.face_x[i] = Some(s.legs[i].ankle_platform_m[0]);
@@ -477,22 +503,51 @@ impl GaitPlanner {
         };
         self.enter(Phase::Redistributing, format!("optimise support for {leg}"));
         let angles = self.angles(s);
-        let limits = self.support_limits(s);
-        let mut plan = match plan_support_with(
-            &self.config,
-            &self.model,
-            leg,
-            self.config.planner.bounds,
-            &angles,
-            &limits,
-        ) {
-            Ok(p) => p,
-            Err(e) => return self.fail(format!("support plan for {leg}: {e}")),
+        let mut limits = self.support_limits(s);
+        // A support leg below the step leans towards the edge as the chassis moves ahead of
+        // its wheel: it rolls back first, by what keeps its links clear of the edge after the
+        // planned shift (the plan is made again with that limit, at most twice).
+        let h = self.mean_climbed_height();
+        let mut attempt = 0;
+        let plan = loop {
+            let mut plan = match plan_support_with(
+                &self.config,
+                &self.model,
+                leg,
+                self.config.planner.bounds,
+                &angles,
+                &limits,
+            ) {
+                Ok(p) => p,
+                Err(e) => return self.move_for_plan(s, leg, &limits, e.to_string()),
+            };
+            // While the chassis stands on three legs the free leg travels forward (back off,
+            // to the face, over the edge) and carries the CoG with it: aim the CoG behind the
+            // target by its move to the middle of that travel, so that it passes over the
+            // target mid-climb.
+            plan.shift.shift_m.x -= self.free_leg_cog_drift(&angles, leg, s);
+            attempt += 1;
+            if h <= 0.0 || attempt > 2 {
+                break plan;
+            }
+            let shift = Vector3::new(plan.shift.shift_m.x, plan.shift.shift_m.y, 0.0);
+            let mut tightened = false;
+            for l in LegId::ALL.into_iter().filter(|l| *l != leg) {
+                let i = l.index();
+                let Some(edge_x) = self.edge_x(s, l).filter(|_| !self.climbed[i]) else {
+                    continue;
+                };
+                let placed = Self::ankle(s, l) + Vector3::new(plan.optimised.dx_m[i], 0.0, 0.0);
+                let back = self.edge_back_off(l, &(placed - shift), edge_x - shift.x, h);
+                if back > 0.0 {
+                    limits[i].1 = limits[i].1.min(placed.x - back);
+                    tightened = true;
+                }
+            }
+            if !tightened {
+                break plan;
+            }
         };
-        // While the chassis stands on three legs the free leg travels forward (back off, to
-        // the face, over the edge) and carries the CoG with it: aim the CoG behind the target by
-        // its move to the middle of that travel, so that it passes over the target mid-climb.
-        plan.shift.shift_m.x -= self.free_leg_cog_drift(&angles, leg, s);
         let mut longest: f64 = 0.0;
         for l in LegId::ALL {
             let a = Self::ankle(s, l);
@@ -519,6 +574,71 @@ impl GaitPlanner {
         self.pre_shift_until = None;
         self.until = self.now + self.motion_time(longest, self.config.gait.relocate_speed_m_s);
         self.enter(Phase::RelocatingSupport, note);
+    }
+
+    /// The support plan failed at the chassis' height (`why`): a support leg stretched deep
+    /// or folded high cannot follow the shift. Once per lifted leg, the chassis moves up or down
+    /// on its four legs by the least (`chassis_moves`) from which the plan succeeds, and the
+    /// plan is made again there (`moving_for_plan`); where none does, the climb fails safe.
+    fn move_for_plan(
+        &mut self,
+        s: &proto::SensingState,
+        leg: LegId,
+        limits: &[(f64, f64); 4],
+        why: String,
+    ) {
+        let found = if self.plan_move.is_some() {
+            None
+        } else {
+            self.chassis_moves(false).into_iter().skip(1).find(|&dz| {
+                let angles: [JointAngles; 4] = std::array::from_fn(|i| {
+                    let a = Self::ankle(s, LegId::ALL[i]) - Vector3::new(0.0, 0.0, dz);
+                    self.model.legs[i]
+                        .inverse_or_nearest(&a, 0.0)
+                        .map_or(self.model.legs[i].nominal, |q| q.angles)
+                });
+                plan_support_with(
+                    &self.config,
+                    &self.model,
+                    leg,
+                    self.config.planner.bounds,
+                    &angles,
+                    limits,
+                )
+                .is_ok()
+            })
+        };
+        let Some(dz) = found else {
+            return self.fail(format!("support plan for {leg}: {why}"));
+        };
+        let d = Vector3::new(0.0, 0.0, dz);
+        self.plan_move = Some(d);
+        self.stage = 1;
+        self.until = self.now + self.motion_time(dz.abs(), self.config.gait.shift_speed_m_s);
+        self.push_event(format!(
+            "support plan for {leg} at this height: {why}; the chassis moves {dz:+.3} m first"
+        ));
+    }
+
+    /// The chassis move of `move_for_plan`, then the plan again.
+    fn moving_for_plan(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
+        let brake = std::array::from_fn(|_| proto::LegCommand::Brake);
+        let Some(d) = self.plan_move else {
+            return brake;
+        };
+        match self.stage {
+            1 if self.now < self.until => self.shift_all(d),
+            1 => {
+                self.stage = 2;
+                self.until = self.now + self.config.gait.settle_s;
+                brake
+            }
+            _ if self.now >= self.until => {
+                self.redistribute(s);
+                brake
+            }
+            _ => brake,
+        }
     }
 
     /// Limits on each support leg's x in {P} for the support plan: a wheel that also pressed
@@ -639,10 +759,11 @@ impl GaitPlanner {
             return self.hold_all();
         }
         let fz = s.legs[leg.index()].force_world_n[2];
-        if (fz + self.hanging_n).abs() > self.config.gait.unloaded_tolerance_n {
+        let load = self.load_n(s, leg);
+        if load.abs() > self.config.gait.unloaded_tolerance_n {
             self.fail(format!(
                 "{leg} still loaded: F_z = {fz:.2} N, expected {:.2} N",
-                -self.hanging_n
+                fz - load
             ));
             return cmds;
         }
@@ -791,6 +912,7 @@ impl GaitPlanner {
         if self.pressed && self.released_s >= g.end_hold_s {
             self.targets[leg.index()] = Some(a + Vector3::new(0.0, 0.0, g.over_rise_m));
             self.until = self.now + self.motion_time(g.over_rise_m, g.free_leg_speed_m_s);
+            self.edge_move = Vector3::zeros();
             self.enter(
                 Phase::EndOfStep,
                 format!("{leg}: the force can no longer be held, {risen:.3} m up"),
@@ -877,29 +999,36 @@ impl GaitPlanner {
                     let top = self.targets[leg.index()].unwrap_or_else(|| Self::ankle(s, leg));
                     let ahead = top + Vector3::new(g.over_edge_m, 0.0, 0.0);
                     // Over the edge the leg also moves back out towards where it keeps its
-                    // place over the ground (`land_y`), as far as it reaches on the way.
-                    let out = [1.0, 0.75, 0.5, 0.25, 0.0].into_iter().find_map(|f| {
+                    // place over the ground (`land_y`): a leg that landed in its own plane
+                    // would stand inward by the whole sideways shift once the chassis is back.
+                    // All the way if it reaches, else as far as it reaches on the way. Where
+                    // the chassis height bars the path (a leg stretched far ahead over a low
+                    // step, or folded high over its hip on a high one), the support legs first
+                    // move the chassis up or down, once, by the least that opens it.
+                    let moved = self.edge_move != Vector3::zeros();
+                    let mut found = None;
+                    'search: for f in [1.0, 0.75, 0.5, 0.25, 0.0] {
                         let o = ahead + Vector3::new(0.0, f * (self.land_y - top.y), 0.0);
-                        self.path_reachable(leg, &top, &o).then_some(o)
-                    });
-                    let over = match out {
-                        Some(o) => o,
-                        None => match self.raise_for_path(s, leg, &top, &ahead) {
-                            // Folded high over its hip the leg cannot reach forward: the
-                            // support legs raise the chassis until it can (a rear leg on a
-                            // high step).
-                            Some(raise) => {
-                                self.stage = 2;
-                                self.edge_raise = Vector3::new(0.0, 0.0, raise);
-                                self.until = self.now + self.motion_time(raise, g.shift_speed_m_s);
-                                self.push_event(format!(
-                                    "{leg} out of reach over the edge: the chassis rises {raise:.3} m"
-                                ));
-                                return self.shift_all(self.edge_raise);
+                        for dz in self.chassis_moves(moved) {
+                            if self.path_reachable_after(s, leg, &top, &o, dz) {
+                                found = Some((o, dz));
+                                break 'search;
                             }
-                            // Stretched: leg control takes it as far as it reaches.
-                            None => ahead,
-                        },
+                        }
+                    }
+                    let over = match found {
+                        Some((_, dz)) if dz != 0.0 => {
+                            self.stage = 2;
+                            self.edge_move = Vector3::new(0.0, 0.0, dz);
+                            self.until = self.now + self.motion_time(dz.abs(), g.shift_speed_m_s);
+                            self.push_event(format!(
+                                "{leg} out of reach over the edge: the chassis moves {dz:+.3} m"
+                            ));
+                            return self.shift_all(self.edge_move);
+                        }
+                        Some((o, _)) => o,
+                        // Leg control takes it as far as it reaches.
+                        None => ahead,
                     };
                     self.stage = 1;
                     self.targets[leg.index()] = Some(over);
@@ -907,9 +1036,9 @@ impl GaitPlanner {
                         self.now + self.motion_time((over - top).norm(), g.free_leg_speed_m_s);
                 }
                 2 => {
-                    // Raised: the free leg kept its place in {W}, so it and the ground it
-                    // started from are lower in {P} by the raise.
-                    let d = self.edge_raise;
+                    // Moved: the free leg kept its place in {W}, so it and the ground it
+                    // started from are lower in {P} by the rise (higher for a lowering).
+                    let d = self.edge_move;
                     self.ground_z -= d.z;
                     if let Some(t) = self.targets[leg.index()].as_mut() {
                         *t -= d;
@@ -923,7 +1052,7 @@ impl GaitPlanner {
                 }
             }
         } else if self.stage == 2 {
-            return self.shift_all(self.edge_raise);
+            return self.shift_all(self.edge_move);
         }
         self.hold_all()
     }
@@ -938,29 +1067,49 @@ impl GaitPlanner {
         })
     }
 
-    /// The least chassis raise, in 5 mm steps up to `gait.max_raise_m`, after which the free
-    /// leg reaches the path `from` → `to` (lower in {P} by the raise) and every support leg
-    /// still reaches its contact with the knee margin.
-    fn raise_for_path(
+    /// The chassis height changes to try for the path over the edge, least first: none, then
+    /// (unless the chassis has moved for this leg already) 5 mm steps up to `gait.max_raise_m`
+    /// and down to `gait.max_lower_m`, alternating.
+    fn chassis_moves(&self, moved: bool) -> Vec<f64> {
+        const STEP_M: f64 = 0.005;
+        let g = &self.config.gait;
+        let mut out = vec![0.0];
+        if moved {
+            return out;
+        }
+        let n = (g.max_raise_m.max(g.max_lower_m) / STEP_M).round() as u32;
+        for k in 1..=n {
+            let d = k as f64 * STEP_M;
+            if d <= g.max_raise_m + 1e-9 {
+                out.push(d);
+            }
+            if d <= g.max_lower_m + 1e-9 {
+                out.push(-d);
+            }
+        }
+        out
+    }
+
+    /// Whether the free leg reaches the path `from` → `to` (in {P} now) once the chassis has
+    /// moved up by `dz`, every support leg still reaching its contact with the knee margin.
+    fn path_reachable_after(
         &self,
         s: &proto::SensingState,
         leg: LegId,
         from: &Point3<f64>,
         to: &Point3<f64>,
-    ) -> Option<f64> {
-        const STEP_M: f64 = 0.005;
+        dz: f64,
+    ) -> bool {
+        let d = Vector3::new(0.0, 0.0, dz);
         let margin = self.config.planner.knee_margin_deg.to_radians();
-        let steps = (self.config.gait.max_raise_m / STEP_M).floor() as u32;
-        (1..=steps).map(|k| k as f64 * STEP_M).find(|&raise| {
-            let d = Vector3::new(0.0, 0.0, raise);
-            self.path_reachable(leg, &(from - d), &(to - d))
-                && LegId::ALL.into_iter().filter(|l| *l != leg).all(|l| {
+        self.path_reachable(leg, &(from - d), &(to - d))
+            && (dz == 0.0
+                || LegId::ALL.into_iter().filter(|l| *l != leg).all(|l| {
                     self.model
                         .leg(l)
                         .inverse(&(Self::ankle(s, l) - d), margin)
                         .is_ok()
-                })
-        })
+                }))
     }
 
     fn touchdown(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
@@ -969,7 +1118,7 @@ impl GaitPlanner {
             return self.hold_all();
         };
         let a = Self::ankle(s, leg);
-        let fz = s.legs[leg.index()].force_world_n[2] + self.hanging_n;
+        let fz = self.load_n(s, leg);
         let mut cmds = self.hold_all();
         if self.stage == 0 {
             // Landed on the tread (the wheel has passed the face: it rose clear and moved over).
@@ -1122,7 +1271,7 @@ impl GaitPlanner {
         let mut cmds = self.hold_all();
         let Some(leg) = self.lifted else { return cmds };
         let g = &self.config.gait;
-        let fz = s.legs[leg.index()].force_world_n[2] + self.hanging_n;
+        let fz = self.load_n(s, leg);
         let a = Self::ankle(s, leg);
         if self.stage == 1 && a.z < self.lowest.0 - 0.001 {
             self.lowest = (a.z, self.now);
@@ -1180,13 +1329,31 @@ impl GaitPlanner {
             longest = longest.max(dx.abs());
         }
         let n = 4.0;
-        // A wheel still at the face stays there while the chassis moves: the chassis goes no
-        // more than 1 cm ahead of it, or the leg would lean onto the step edge.
+        // A leg below the step stays where it is while the chassis moves ahead of it, and
+        // leans forward: the chassis goes no farther than keeps the leg's links
+        // `gait.edge_clearance_m` off the step's edge (at the height the climbed legs
+        // measured, where their treads put it), and always 1 cm ahead of a wheel at the face.
         let mut shift_x = (0..4).map(|i| off[i].x + self.relocated_dx[i]).sum::<f64>() / n;
-        for (i, o) in off.iter().enumerate() {
-            if self.face_x[i].is_some() && !self.climbed[i] {
-                shift_x = shift_x.min(o.x + 0.01);
+        let step = self.mean_climbed_height();
+        for l in LegId::ALL {
+            let i = l.index();
+            let Some(edge_x) = self.edge_x(s, l).filter(|_| !self.climbed[i]) else {
+                continue;
+            };
+            let a = Self::ankle(s, l);
+            let clear = |x: f64| {
+                let d = Vector3::new(x, 0.0, 0.0);
+                self.edge_clearance(l, &(a - d), edge_x - x, step)
+                    >= self.config.gait.edge_clearance_m
+            };
+            let mut x = shift_x;
+            while x > -0.05 && !clear(x) {
+                x -= 0.005;
             }
+            if self.face_x[i].is_some() {
+                x = x.max(off[i].x + 0.01);
+            }
+            shift_x = shift_x.min(x);
         }
         self.recentre_shift = Vector3::new(shift_x, off.iter().map(|o| o.y).sum::<f64>() / n, 0.0);
         self.until = self.now + self.motion_time(longest, self.config.gait.relocate_speed_m_s);
@@ -1199,16 +1366,63 @@ impl GaitPlanner {
         );
     }
 
+    /// The mean step height the climbed legs measured at their touchdowns, m (0 before any).
+    fn mean_climbed_height(&self) -> f64 {
+        let climbed: Vec<f64> = (0..4)
+            .filter(|i| self.climbed[*i])
+            .map(|i| self.heights[i])
+            .collect();
+        climbed.iter().sum::<f64>() / climbed.len().max(1) as f64
+    }
+
+    /// Where the step's edge is in x of {P} for a leg below it, m: learnt from the climbed
+    /// legs' treads (the one on the same side first), and never behind the front of the leg's
+    /// own wheel (it would stand in the step). `None` before any leg has climbed.
+    fn edge_x(&self, s: &proto::SensingState, leg: LegId) -> Option<f64> {
+        let est = self.tread_estimates_m(s);
+        let edge_of = |l: LegId| est[l.index()].map(|t| s.legs[l.index()].ankle_platform_m[0] - t);
+        let same_side = LegId::ALL
+            .into_iter()
+            .filter(|l| *l != leg && l.is_right() == leg.is_right())
+            .find_map(edge_of);
+        let all: Vec<f64> = LegId::ALL.into_iter().filter_map(edge_of).collect();
+        let mean = (!all.is_empty()).then(|| all.iter().sum::<f64>() / all.len() as f64);
+        let wheel_front = s.legs[leg.index()].ankle_platform_m[0] + self.model.wheel_radius_m;
+        same_side.or(mean).map(|e| e.max(wheel_front))
+    }
+
+    /// How far the links of `leg` (thigh, shank and sensor) pass from the edge of a step `h`
+    /// high at `edge_x`, with the ankle at `a` in {P} and its wheel on the ground below, less
+    /// the links' radius, m. The edge is a line across the leg's plane: the distance is taken
+    /// in x and z.
+    fn edge_clearance(&self, leg: LegId, a: &Point3<f64>, edge_x: f64, h: f64) -> f64 {
+        let Some(q) = self.model.leg(leg).inverse_or_nearest(a, 0.0) else {
+            return f64::NEG_INFINITY;
+        };
+        let edge = Point2::new(edge_x, a.z - self.model.wheel_radius_m + h);
+        self.model.links_distance_xz_m(leg, &q.angles, &edge) - self.config.sim.link_radius_m
+    }
+
+    /// How far (5 mm steps, up to 5 cm) a leg below the step, its ankle at `a` and the edge at
+    /// `edge_x` in {P}, must roll back for its links to pass `gait.edge_clearance_m` from the
+    /// edge of a step `h` high; 0 if they already do.
+    fn edge_back_off(&self, leg: LegId, a: &Point3<f64>, edge_x: f64, h: f64) -> f64 {
+        const STEP_M: f64 = 0.005;
+        let want = self.config.gait.edge_clearance_m;
+        (0..=10)
+            .map(|k| k as f64 * STEP_M)
+            .find(|b| {
+                self.edge_clearance(leg, &(a - Vector3::new(*b, 0.0, 0.0)), edge_x, h) >= want
+            })
+            .unwrap_or(10.0 * STEP_M)
+    }
+
     fn posture(&mut self, s: &proto::SensingState) {
         let g = self.config.gait.clone();
         let nominal = self.model.nominal_ankles();
         // One step, one height: the mean of what the climbed legs measured (each measurement
         // is off by a few mm; legs set to different heights would rock the stance).
-        let climbed: Vec<f64> = (0..4)
-            .filter(|i| self.climbed[*i])
-            .map(|i| self.heights[i])
-            .collect();
-        let step = climbed.iter().sum::<f64>() / climbed.len().max(1) as f64;
+        let step = self.mean_climbed_height();
         let up: [f64; 4] = std::array::from_fn(|i| if self.climbed[i] { step } else { 0.0 });
         // Nominal height over the lowest ground any leg stands on, raised while the legs stand
         // at different heights.
@@ -1271,12 +1485,19 @@ impl GaitPlanner {
                 .is_ok()
             })
         };
-        // Robustly: also from 5 mm lower (the springs and servos sag a few millimetres under
-        // load before the lift).
+        // Every leg must reach its place with the knee margin (a leg stretched to its end
+        // would hang short of the ground); robustly, the plans must also succeed from 5 mm
+        // lower (the springs and servos sag a few millimetres under load before the lift).
+        let reach_ok = |raise: f64| {
+            at(raise)
+                .iter()
+                .zip(&self.model.legs)
+                .all(|(a, leg)| leg.inverse(a, margin).is_ok())
+        };
         if let Some(r) = raises
             .iter()
             .copied()
-            .find(|r| !next.is_empty() && plans_ok(*r) && plans_ok(*r - STEP_M))
+            .find(|r| !next.is_empty() && reach_ok(*r) && plans_ok(*r) && plans_ok(*r - STEP_M))
         {
             return r;
         }
@@ -1330,8 +1551,7 @@ impl GaitPlanner {
             self.released_s = 0.0;
         }
         if self.stage == 3 {
-            let loads: [f64; 4] =
-                std::array::from_fn(|i| s.legs[i].force_world_n[2] + self.hanging_n);
+            let loads: [f64; 4] = std::array::from_fn(|i| self.load_n(s, LegId::ALL[i]));
             let mean = loads.iter().sum::<f64>() / 4.0;
             let worst = loads.iter().map(|f| (f - mean).abs()).fold(0.0, f64::max);
             let dt = self.config.sim.time_step_s;
