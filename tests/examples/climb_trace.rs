@@ -80,7 +80,9 @@ fn main() {
                 .iter()
                 .map(|l| {
                     let a = nalgebra::Point3::from(s.legs[l.index()].ankle_platform_m);
-                    let q = plant.model().leg(*l).inverse_or_nearest(&a, 0.0).unwrap();
+                    let Some(q) = plant.model().leg(*l).inverse_or_nearest(&a, 0.0) else {
+                        return format!("{l} out of reach");
+                    };
                     let edge = nalgebra::Point2::new(step_x - ch[0], height - ch[2]);
                     let enc = hwlv_sim::kinematics::JointAngles::from(
                         plant.sensors().legs[l.index()].joint_angles_rad,

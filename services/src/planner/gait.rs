@@ -1332,7 +1332,9 @@ impl GaitPlanner {
         // A leg below the step stays where it is while the chassis moves ahead of it, and
         // leans forward: the chassis goes no farther than keeps the leg's links
         // `gait.edge_clearance_m` off the step's edge (at the height the climbed legs
-        // measured, where their treads put it), and always 1 cm ahead of a wheel at the face.
+        // measured, where their treads put it; for a leg that meets the step next, at its
+        // wheel's front, where the drive will take the face), and always 1 cm ahead of a
+        // wheel at the face.
         let mut shift_x = (0..4).map(|i| off[i].x + self.relocated_dx[i]).sum::<f64>() / n;
         let step = self.mean_climbed_height();
         for l in LegId::ALL {
@@ -1340,9 +1342,12 @@ impl GaitPlanner {
             let Some(edge_x) = self.edge_x(s, l).filter(|_| !self.climbed[i]) else {
                 continue;
             };
-            let a = Self::ankle(s, l);
+            let a = Self::ankle(s, l) + Vector3::new(self.relocated_dx[i], 0.0, 0.0);
+            let meets_next = self.may_detect(l);
             let clear = |x: f64| {
                 let d = Vector3::new(x, 0.0, 0.0);
+                let front = a.x + self.model.wheel_radius_m;
+                let edge_x = if meets_next { front } else { edge_x.max(front) };
                 self.edge_clearance(l, &(a - d), edge_x - x, step)
                     >= self.config.gait.edge_clearance_m
             };
