@@ -214,6 +214,7 @@ pub struct PlannerConfig {
     pub bounds: BoundsMode,
     pub knee_margin_deg: f64,
     pub min_mos_m: f64,
+    pub lift_mos_margin_m: f64,
     pub objective_tolerance_m: f64,
     pub climb_force_x_n: f64,
     pub push_safety_factor: f64,
@@ -687,6 +688,7 @@ impl Validator<'_> {
             return Err(self.err("planner.knee_margin_deg", "must be below 90°"));
         }
         self.non_negative("planner.min_mos_m", p.min_mos_m)?;
+        self.non_negative("planner.lift_mos_margin_m", p.lift_mos_margin_m)?;
         self.positive("planner.objective_tolerance_m", p.objective_tolerance_m)?;
         self.finite("planner.climb_force_x_n", p.climb_force_x_n)?;
         if p.climb_force_x_n >= 0.0 {

@@ -43,6 +43,7 @@ fn main() {
     let mut last_contacts = 0;
     let mut observer = ClimbObserver::new(plant.model().total_weight_n());
     let mut whole = ClimbObserver::new(plant.model().total_weight_n());
+    let mut previous_phase = hwlv_protocol::Phase::Idle;
     let mut ticks = 0u64;
     let trace_from: Option<f64> = std::env::var("HWLV_TRACE_FROM")
         .ok()
@@ -145,11 +146,12 @@ fn main() {
             let m = observer.metrics();
             if m.three_leg_ticks > 0 {
                 println!(
-                    "          (previous phase on three legs: min MoS {:?}, max imbalance {:?})",
-                    m.min_mos_m, m.max_load_imbalance
+                    "          (previous phase {:?} on three legs: min MoS {:?}, max imbalance {:?})",
+                    previous_phase, m.min_mos_m, m.max_load_imbalance
                 );
             }
             observer = ClimbObserver::new(plant.model().total_weight_n());
+            previous_phase = e.phase;
             let p = truth.chassis.position_m;
             let contacts: Vec<String> = LegId::ALL
                 .iter()

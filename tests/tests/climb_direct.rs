@@ -125,7 +125,7 @@ fn all_four_legs_climb_an_unknown_step_of_0_04_m() {
 }
 
 #[test]
-#[ignore = "step 3 open: at 0.16 m (twice the wheel diameter) three legs climb; the last rear leg, stretched deep behind its hip, leans its shank onto the step edge while the robot drives it to the face, the robot turns about it (50° of yaw) and the plan for it then finds no reachable x (see the closing note)"]
+#[ignore = "step 3 open: at 0.16 m (twice the wheel diameter) three legs climb; the last rear leg, stretched deep behind its hip, hooks its shank on the step edge while the robot drives it to the face, the robot turns about it (about 70° of yaw) and drives 1.5 m without finding the face (see the closing note)"]
 fn all_four_legs_climb_an_unknown_step_of_0_16_m() {
     let c = Config::default();
     let run = climb(&c, 0.16, 0.3, 300.0);

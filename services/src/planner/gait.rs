@@ -10,12 +10,13 @@
 //! Departure from the paper's order, on purpose: the free leg is lifted *before* the chassis
 //! shift. With the leg masses counted the shift is about 0.08 m, farther than the free leg can
 //! follow its ground contact; once the support legs are relocated the CoG is already well inside
-//! the support triangle (checked against `planner.min_mos_m` before lifting).
+//! the support triangle (checked against `planner.min_mos_m` and a margin for the estimate's
+//! error before lifting).
 //!
 //! The planner sees only the sensing state (forces, ankles from the encoders, contact flags, IMU
 //! roll and pitch); it never reads the terrain or ground truth, and is never told the step height.
 
-use nalgebra::{Point2, Point3, Vector3};
+use nalgebra::{Point2, Point3, Vector2, Vector3};
 
 use hwlv_protocol as proto;
 use hwlv_protocol::Phase;
@@ -525,7 +526,12 @@ impl GaitPlanner {
             // to the face, over the edge) and carries the CoG with it: aim the CoG behind the
             // target by its move to the middle of that travel, so that it passes over the
             // target mid-climb.
-            plan.shift.shift_m.x -= self.free_leg_cog_drift(&angles, leg, s);
+            // The shift moves the free leg in {P} too: a few fixed-point passes.
+            let planned = plan.shift.shift_m;
+            for _ in 0..3 {
+                plan.shift.shift_m =
+                    planned - self.free_leg_cog_drift(&angles, leg, s, &plan.shift.shift_m);
+            }
             attempt += 1;
             if h <= 0.0 || attempt > 2 {
                 break plan;
@@ -657,24 +663,33 @@ impl GaitPlanner {
         })
     }
 
-    /// How far the whole robot's CoG moves in x when the free leg goes from where it stands to
-    /// the middle of its travel while climbing (lifted, half way from backed off to over the
-    /// edge), m.
+    /// How far the whole robot's CoG moves in the ground plane when the free leg goes from its
+    /// pose now (which the plan's chassis shift assumes it keeps in {P}) to the middle of its
+    /// travel while climbing, with the chassis shifted by `shift`: the leg keeps its place over
+    /// the ground through the shift (so it stands `−shift` away in {P}), climbs in its own plane
+    /// from the face, and lands back over that place past the edge. Midway it is lifted, half way
+    /// from the face to over the edge and from its plane to that place, m.
     fn free_leg_cog_drift(
         &self,
         angles: &[JointAngles; 4],
         leg: LegId,
         s: &proto::SensingState,
-    ) -> f64 {
+        shift: &Vector2<f64>,
+    ) -> Vector2<f64> {
         let g = &self.config.gait;
         let a = Self::ankle(s, leg);
-        let mid = a + Vector3::new(0.5 * (g.over_edge_m - g.back_off_m), 0.0, g.lift_clear_m);
+        let plane_y = self.model.nominal_ankles()[leg.index()].y;
+        let mid = Point3::new(
+            a.x - shift.x + 0.5 * (self.model.wheel_radius_m + g.over_edge_m),
+            0.5 * (plane_y + a.y - shift.y),
+            a.z + g.lift_clear_m,
+        );
         let Some(q) = self.model.leg(leg).inverse_or_nearest(&mid, 0.0) else {
-            return 0.0;
+            return Vector2::zeros();
         };
         let mut moved = *angles;
         moved[leg.index()] = q.angles;
-        self.model.centre_of_gravity(&moved).0.x - self.model.centre_of_gravity(angles).0.x
+        (self.model.centre_of_gravity(&moved).0 - self.model.centre_of_gravity(angles).0).xy()
     }
 
     /// Support legs rolling to their relocated x, others holding.
@@ -692,8 +707,14 @@ impl GaitPlanner {
     /// shift on all four wheels (`pre_shift_until` is then set).
     fn lift_free_leg(&mut self, s: &proto::SensingState) {
         let Some(leg) = self.lifted else { return };
-        // Safe to lift: the whole robot's CoG must be inside the three-leg support.
-        let angles = self.angles(s);
+        // Safe to lift: the whole robot's CoG, with the free leg backed off and lifted clear,
+        // must be inside the three-leg support.
+        let g = &self.config.gait;
+        let mut angles = self.angles(s);
+        let lifted_at = Self::ankle(s, leg) + Vector3::new(-g.back_off_m, 0.0, g.lift_clear_m);
+        if let Some(q) = self.model.leg(leg).inverse_or_nearest(&lifted_at, 0.0) {
+            angles[leg.index()] = q.angles;
+        }
         let (cog, _) = self.model.centre_of_gravity(&angles);
         let w = hwlv_sim::kinematics::world_from_platform(s.roll_rad, s.pitch_rad) * cog;
         let support: Vec<Point2<f64>> = LegId::ALL
@@ -709,7 +730,7 @@ impl GaitPlanner {
         let mos = SupportPolygon::from_contacts(&support)
             .map(|p| p.margin_of_stability(&Point2::new(w.x, w.y)))
             .unwrap_or(f64::NEG_INFINITY);
-        if mos < self.config.planner.min_mos_m {
+        if mos < self.config.planner.min_mos_m + self.config.planner.lift_mos_margin_m {
             if self.pre_shifts < 2 {
                 self.pre_shifts += 1;
                 let step = 0.5 * (self.total_shift() - self.pre_shift_total);
