@@ -12,7 +12,7 @@ use hwlv_protocol::*;
 mod common;
 
 fn golden_path(kind: MessageKind) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+    common::manifest_dir()
         .join("tests/golden")
         .join(format!("{kind}.hex"))
 }

@@ -4,7 +4,6 @@
 
 #![allow(clippy::unwrap_used)]
 
-use std::path::PathBuf;
 use std::process::Command;
 
 use hwlv_protocol::*;
@@ -48,7 +47,7 @@ fn expected_lines(m: &SensorReadings) -> Vec<(String, Vec<String>)> {
 
 #[test]
 fn python_recipe_decodes_the_golden_sensor_readings() {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests");
+    let dir = common::manifest_dir().join("tests");
     let golden = dir.join("golden/sensor_readings.hex");
     let output = match Command::new("python3")
         .arg(dir.join("decode_sensor_readings.py"))

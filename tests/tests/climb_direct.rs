@@ -78,10 +78,10 @@ fn assert_climbed(c: &Config, run: &DirectRun, height: f64) {
     let mos = m.min_mos_m.unwrap();
     assert!(mos >= c.planner.min_mos_m, "{height} m: MoS {mos}");
     // The three support loads, once the chassis stands over the planned CoP: the issue asks
-    // for ±10% of equal shares; the front climbs hold about ±10%, the rear ones (two support
-    // wheels on the step, one below) reach about ±25%. This bound records where it stands.
+    // for ±10% of equal shares; most phases hold ±10-13%, the worst (the free leg passing the
+    // edge) reaches 13-19% (0.04-0.12 m). This bound records where it stands.
     let imbalance = m.max_load_imbalance.unwrap();
-    assert!(imbalance <= 0.30, "{height} m: load imbalance {imbalance}");
+    assert!(imbalance <= 0.22, "{height} m: load imbalance {imbalance}");
     // No link but a wheel presses the terrain for more than 2% of the ticks (the chassis never
     // does: it would not stand on its wheels). The planner keeps the links of the legs below the
     // step `gait.edge_clearance_m` from its edge; a rear shank still touches it for about 0.3 s

@@ -9,6 +9,14 @@
 
 use super::*;
 
+/// This crate's directory, read when the test runs (cargo sets `CARGO_MANIFEST_DIR` for it): a
+/// test binary built from another checkout that shares the target directory still reads this
+/// checkout's files.
+pub fn manifest_dir() -> std::path::PathBuf {
+    std::env::var_os("CARGO_MANIFEST_DIR")
+        .map_or_else(|| env!("CARGO_MANIFEST_DIR").into(), Into::into)
+}
+
 /// The robot id used by every example.
 pub fn robot() -> RobotId {
     RobotId::new("hwlv-01").unwrap()
