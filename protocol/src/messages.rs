@@ -296,8 +296,8 @@ pub struct GroundTruth {
     pub chassis_angular_velocity_rad_s: [f64; 3],
     /// Per leg, in [`LegId`] order.
     pub legs: [LegTruth; 4],
-    /// Number of contacts between the terrain and any robot body other than a wheel
-    /// (a chassis or shank touching a step edge is a fault).
+    /// Number of contacts that carry force between the terrain and any robot body other than a
+    /// wheel (a chassis or shank pressing on a step edge is a fault).
     pub terrain_contacts: u32,
     /// Centre of mass of the whole robot (chassis, every link and wheel) in {W}, m.
     pub centre_of_mass_m: [f64; 3],
