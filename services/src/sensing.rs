@@ -13,6 +13,7 @@ use nalgebra::{Point2, Vector3};
 
 use hwlv_protocol as proto;
 use hwlv_sim::kinematics::{world_from_platform, JointAngles};
+use hwlv_sim::sensor::world_from_sensor;
 use hwlv_sim::{centre_of_pressure, Config, LegId, RobotModel, SpringDeflection};
 
 /// The sensing core.
@@ -73,11 +74,13 @@ impl Sensing {
             };
             let g = self.model.leg(leg);
             let f4 = self.model.sensor.force_in_sensor(&d);
-            let fw = self.model.sensor.force_in_world(g, &q, roll, pitch, &d);
+            // Eq. (6), and what the sensor reads with the wheel in the air at this pose (less
+            // when abducted), from one rotation.
+            let w_from_4 = world_from_sensor(g, &q, roll, pitch);
+            let fw = w_from_4 * f4;
             let ankle_p = self.model.ankle_with_deflection(leg, &q, &d);
             let ankle_w = w_from_p * ankle_p;
-            // What the sensor reads with the wheel in the air at this pose (less when abducted).
-            let hanging = self.model.hanging_reading_n(leg, &q, roll, pitch);
+            let hanging = self.model.hanging_reading_at_n(&w_from_4);
             let contact = fw.z > -hanging + self.contact_n;
             let pushed = fw.x < -self.threshold_n && contact;
             if pushed {

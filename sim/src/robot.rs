@@ -183,8 +183,17 @@ impl RobotModel {
         roll_rad: f64,
         pitch_rad: f64,
     ) -> f64 {
-        let z4 =
-            crate::sensor::world_from_sensor(self.leg(leg), q, roll_rad, pitch_rad) * Vector3::z();
+        self.hanging_reading_at_n(&crate::sensor::world_from_sensor(
+            self.leg(leg),
+            q,
+            roll_rad,
+            pitch_rad,
+        ))
+    }
+
+    /// [`Self::hanging_reading_n`] for the sensor frame's rotation in {W}, `wR4` (eq. 6).
+    pub fn hanging_reading_at_n(&self, world_from_sensor: &nalgebra::Rotation3<f64>) -> f64 {
+        let z4 = world_from_sensor * Vector3::z();
         self.hanging_weight_n() * (1.0 - z4.z * z4.z)
     }
 

@@ -248,13 +248,34 @@ impl GaitPlanner {
 
     /// Joint angles of all legs from the measured ankles (IK), for the support plan.
     fn angles(&self, s: &proto::SensingState) -> [JointAngles; 4] {
+        self.angles_at(&LegId::ALL.map(|l| Self::ankle(s, l)))
+    }
+
+    /// Joint angles of all legs with the ankles at `ankles` in {P} (IK, or the nearest reach).
+    fn angles_at(&self, ankles: &[Point3<f64>; 4]) -> [JointAngles; 4] {
         std::array::from_fn(|i| {
-            let a = Point3::from(s.legs[i].ankle_platform_m);
             self.model.legs[i]
-                .inverse_or_nearest(&a, 0.0)
-                .map(|x| x.angles)
-                .unwrap_or(self.model.legs[i].nominal)
+                .inverse_or_nearest(&ankles[i], 0.0)
+                .map_or(self.model.legs[i].nominal, |q| q.angles)
         })
+    }
+
+    /// Whether the support plan for lifting `leg` succeeds with the ankles at `ankles` in {P}.
+    fn plan_succeeds(
+        &self,
+        leg: LegId,
+        ankles: &[Point3<f64>; 4],
+        limits: &[(f64, f64); 4],
+    ) -> bool {
+        plan_support_with(
+            &self.config,
+            &self.model,
+            leg,
+            self.config.planner.bounds,
+            &self.angles_at(ankles),
+            limits,
+        )
+        .is_ok()
     }
 
     /// The leg's load: its sensed F_z in {W} plus what the sensor reads of the weight hanging
@@ -597,21 +618,8 @@ impl GaitPlanner {
             None
         } else {
             self.chassis_moves(false).into_iter().skip(1).find(|&dz| {
-                let angles: [JointAngles; 4] = std::array::from_fn(|i| {
-                    let a = Self::ankle(s, LegId::ALL[i]) - Vector3::new(0.0, 0.0, dz);
-                    self.model.legs[i]
-                        .inverse_or_nearest(&a, 0.0)
-                        .map_or(self.model.legs[i].nominal, |q| q.angles)
-                });
-                plan_support_with(
-                    &self.config,
-                    &self.model,
-                    leg,
-                    self.config.planner.bounds,
-                    &angles,
-                    limits,
-                )
-                .is_ok()
+                let d = Vector3::new(0.0, 0.0, dz);
+                self.plan_succeeds(leg, &LegId::ALL.map(|l| Self::ankle(s, l) - d), limits)
             })
         };
         let Some(dz) = found else {
@@ -1494,22 +1502,8 @@ impl GaitPlanner {
         let raises: Vec<f64> = (0..=steps).map(|k| k as f64 * STEP_M).collect();
         let plans_ok = |raise: f64| {
             let ankles = at(raise);
-            let angles: [JointAngles; 4] = std::array::from_fn(|i| {
-                self.model.legs[i]
-                    .inverse_or_nearest(&ankles[i], 0.0)
-                    .map_or(self.model.legs[i].nominal, |q| q.angles)
-            });
-            next.iter().all(|leg| {
-                plan_support_with(
-                    &self.config,
-                    &self.model,
-                    *leg,
-                    self.config.planner.bounds,
-                    &angles,
-                    &limits,
-                )
-                .is_ok()
-            })
+            next.iter()
+                .all(|leg| self.plan_succeeds(*leg, &ankles, &limits))
         };
         // Every leg must reach its place with the knee margin (a leg stretched to its end
         // would hang short of the ground); robustly, the plans must also succeed from 5 mm
