@@ -81,11 +81,11 @@ pub struct GaitPlanner {
     /// The chassis shift that re-centres the stance after a climb, in {W}.
     recentre_shift: Vector3<f64>,
     /// How far the support legs moved the chassis up (or down) for the free leg to reach over
-    /// the edge.
-    edge_move: Vector3<f64>,
+    /// the edge, m.
+    edge_move_m: f64,
     /// The chassis move up (or down) on four legs before the support plan, when the plan failed
-    /// at the height the chassis stood at; made at most once per lifted leg.
-    plan_move: Option<Vector3<f64>>,
+    /// at the height the chassis stood at, m; made at most once per lifted leg.
+    plan_move_m: Option<f64>,
     /// When the chassis lowering for a touchdown out of reach ends, and the support legs' mean
     /// ankle z in {P} when it began.
     lowering_until: Option<f64>,
@@ -145,8 +145,8 @@ impl GaitPlanner {
             lowering_until: None,
             lower_ref_z: 0.0,
             recentre_shift: Vector3::zeros(),
-            edge_move: Vector3::zeros(),
-            plan_move: None,
+            edge_move_m: 0.0,
+            plan_move_m: None,
             land_y: 0.0,
             pre_shifts: 0,
             pre_shift_step: Vector3::zeros(),
@@ -212,7 +212,7 @@ impl GaitPlanner {
             self.flagged_s = [0.0; 4];
         }
         if phase == Phase::StepDetected {
-            self.plan_move = None;
+            self.plan_move_m = None;
         }
         self.phase = phase;
         self.stage = 0;
@@ -614,7 +614,7 @@ impl GaitPlanner {
         limits: &[(f64, f64); 4],
         why: String,
     ) {
-        let found = if self.plan_move.is_some() {
+        let found = if self.plan_move_m.is_some() {
             None
         } else {
             self.chassis_moves(false).into_iter().skip(1).find(|&dz| {
@@ -625,8 +625,7 @@ impl GaitPlanner {
         let Some(dz) = found else {
             return self.fail(format!("support plan for {leg}: {why}"));
         };
-        let d = Vector3::new(0.0, 0.0, dz);
-        self.plan_move = Some(d);
+        self.plan_move_m = Some(dz);
         self.stage = 1;
         self.until = self.now + self.motion_time(dz.abs(), self.config.gait.shift_speed_m_s);
         self.push_event(format!(
@@ -637,11 +636,11 @@ impl GaitPlanner {
     /// The chassis move of `move_for_plan`, then the plan again.
     fn moving_for_plan(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
         let brake = std::array::from_fn(|_| proto::LegCommand::Brake);
-        let Some(d) = self.plan_move else {
+        let Some(dz) = self.plan_move_m else {
             return brake;
         };
         match self.stage {
-            1 if self.now < self.until => self.shift_all(d),
+            1 if self.now < self.until => self.rise_all(dz),
             1 => {
                 self.stage = 2;
                 self.until = self.now + self.config.gait.settle_s;
@@ -843,6 +842,11 @@ impl GaitPlanner {
         Vector3::new(planned.x, planned.y, 0.0)
     }
 
+    /// Every leg moves its tip down by `dz` with the wheel locked: the chassis rises by `dz`.
+    fn rise_all(&self, dz: f64) -> [proto::LegCommand; 4] {
+        self.shift_all(Vector3::new(0.0, 0.0, dz))
+    }
+
     /// Every leg moves its tip by −`d` with the wheel locked: the chassis moves by +`d`.
     fn shift_all(&self, d: Vector3<f64>) -> [proto::LegCommand; 4] {
         std::array::from_fn(|_| proto::LegCommand::ChassisShift {
@@ -941,7 +945,7 @@ impl GaitPlanner {
         if self.pressed && self.released_s >= g.end_hold_s {
             self.targets[leg.index()] = Some(a + Vector3::new(0.0, 0.0, g.over_rise_m));
             self.until = self.now + self.motion_time(g.over_rise_m, g.free_leg_speed_m_s);
-            self.edge_move = Vector3::zeros();
+            self.edge_move_m = 0.0;
             self.enter(
                 Phase::EndOfStep,
                 format!("{leg}: the force can no longer be held, {risen:.3} m up"),
@@ -1034,7 +1038,7 @@ impl GaitPlanner {
                     // the chassis height bars the path (a leg stretched far ahead over a low
                     // step, or folded high over its hip on a high one), the support legs first
                     // move the chassis up or down, once, by the least that opens it.
-                    let moved = self.edge_move != Vector3::zeros();
+                    let moved = self.edge_move_m != 0.0;
                     let mut found = None;
                     'search: for f in [1.0, 0.75, 0.5, 0.25, 0.0] {
                         let o = ahead + Vector3::new(0.0, f * (self.land_y - top.y), 0.0);
@@ -1048,12 +1052,12 @@ impl GaitPlanner {
                     let over = match found {
                         Some((_, dz)) if dz != 0.0 => {
                             self.stage = 2;
-                            self.edge_move = Vector3::new(0.0, 0.0, dz);
+                            self.edge_move_m = dz;
                             self.until = self.now + self.motion_time(dz.abs(), g.shift_speed_m_s);
                             self.push_event(format!(
                                 "{leg} out of reach over the edge: the chassis moves {dz:+.3} m"
                             ));
-                            return self.shift_all(self.edge_move);
+                            return self.rise_all(dz);
                         }
                         Some((o, _)) => o,
                         // Leg control takes it as far as it reaches.
@@ -1067,10 +1071,10 @@ impl GaitPlanner {
                 2 => {
                     // Moved: the free leg kept its place in {W}, so it and the ground it
                     // started from are lower in {P} by the rise (higher for a lowering).
-                    let d = self.edge_move;
-                    self.ground_z -= d.z;
+                    let dz = self.edge_move_m;
+                    self.ground_z -= dz;
                     if let Some(t) = self.targets[leg.index()].as_mut() {
-                        *t -= d;
+                        t.z -= dz;
                     }
                     self.stage = 0;
                     self.until = self.now;
@@ -1081,7 +1085,7 @@ impl GaitPlanner {
                 }
             }
         } else if self.stage == 2 {
-            return self.shift_all(self.edge_move);
+            return self.rise_all(self.edge_move_m);
         }
         self.hold_all()
     }
