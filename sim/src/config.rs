@@ -215,6 +215,7 @@ pub struct PlannerConfig {
     pub knee_margin_deg: f64,
     pub min_mos_m: f64,
     pub lift_mos_margin_m: f64,
+    pub max_tilt_deg: f64,
     pub objective_tolerance_m: f64,
     pub climb_force_x_n: f64,
     pub push_safety_factor: f64,
@@ -241,6 +242,7 @@ pub struct GaitConfig {
     pub stall_s: f64,
     pub edge_margin_m: f64,
     pub edge_clearance_m: f64,
+    pub face_gap_m: f64,
     pub max_lower_m: f64,
     pub max_raise_m: f64,
     pub detect_after_s: f64,
@@ -689,6 +691,10 @@ impl Validator<'_> {
         }
         self.non_negative("planner.min_mos_m", p.min_mos_m)?;
         self.non_negative("planner.lift_mos_margin_m", p.lift_mos_margin_m)?;
+        self.positive("planner.max_tilt_deg", p.max_tilt_deg)?;
+        if p.max_tilt_deg >= 90.0 {
+            return Err(self.err("planner.max_tilt_deg", "must be below 90°"));
+        }
         self.positive("planner.objective_tolerance_m", p.objective_tolerance_m)?;
         self.finite("planner.climb_force_x_n", p.climb_force_x_n)?;
         if p.climb_force_x_n >= 0.0 {
@@ -750,6 +756,7 @@ impl Validator<'_> {
             ("gait.stall_s", g.stall_s),
             ("gait.edge_margin_m", g.edge_margin_m),
             ("gait.edge_clearance_m", g.edge_clearance_m),
+            ("gait.face_gap_m", g.face_gap_m),
             ("gait.max_lower_m", g.max_lower_m),
             ("gait.max_raise_m", g.max_raise_m),
             ("gait.detect_after_s", g.detect_after_s),

@@ -319,6 +319,14 @@ impl GaitPlanner {
     /// One planning step on the latest sensing state.
     pub fn step(&mut self, s: &proto::SensingState) -> (proto::LegCommands, proto::PlannerStatus) {
         self.now = s.header.sim_time_ns as f64 * 1e-9;
+        let limit = self.config.planner.max_tilt_deg;
+        let (roll, pitch) = (s.roll_rad.to_degrees(), s.pitch_rad.to_degrees());
+        if self.phase != Phase::Failed && roll.abs().max(pitch.abs()) > limit {
+            self.fail(format!(
+                "the chassis tipped: roll {roll:+.2}°, pitch {pitch:+.2}° (IMU) beyond planner.max_tilt_deg = {limit}° in phase {}",
+                self.phase
+            ));
+        }
         let cmds = self.commands(s);
         self.finish_step(s, cmds)
     }
@@ -1338,24 +1346,45 @@ impl GaitPlanner {
     /// After the reload, the stance is re-centred under the chassis: each climbed leg stands
     /// where it landed, ahead of its nominal place. The legs roll to a common offset from their
     /// nominal x (a leg on the step keeps edge_margin_m of tread behind it, a wheel that pressed
-    /// the face does not roll forward), then the chassis shifts by the mean offset in x and y with
+    /// the face does not roll forward, one below the step that has not met it stops
+    /// `gait.face_gap_m` short of it), then the chassis shifts by the mean offset in x and y with
     /// the wheels locked.
     fn recentre(&mut self, s: &proto::SensingState) {
         let nominal = self.model.nominal_ankles();
         let off: [Vector3<f64>; 4] =
             std::array::from_fn(|i| Self::ankle(s, LegId::ALL[i]) - nominal[i]);
-        let mean_x = off.iter().map(|o| o.x).sum::<f64>() / 4.0;
         let margin = self.config.gait.edge_margin_m;
+        // How far each leg below the step may roll forward: a wheel that pressed the face not
+        // at all, one that has not met it yet to `gait.face_gap_m` short of it (the drive that
+        // follows meets it, where the force tells).
+        let forward: [Option<f64>; 4] = std::array::from_fn(|i| {
+            let l = LegId::ALL[i];
+            if self.face_x[i].is_some() {
+                return Some(0.0);
+            }
+            let edge_x = self.edge_x(s, l).filter(|_| !self.climbed[i])?;
+            let front = Self::ankle(s, l).x + self.model.wheel_radius_m;
+            Some((edge_x - self.config.gait.face_gap_m - front).max(0.0))
+        });
+        // The common offset: the mean, but no farther ahead than a leg that meets the step next
+        // can roll, so that it ends at or ahead of its nominal place (a leg behind it leans
+        // towards the step, a rear leg's shank the most).
+        let mut common = off.iter().map(|o| o.x).sum::<f64>() / 4.0;
+        for l in LegId::ALL.into_iter().filter(|l| self.may_detect(*l)) {
+            if let Some(f) = forward[l.index()] {
+                common = common.min(off[l.index()].x + f);
+            }
+        }
         let mut longest: f64 = 0.0;
         for l in LegId::ALL {
             let i = l.index();
-            let mut dx = mean_x - off[i].x;
+            let mut dx = common - off[i].x;
             if let Some((t, travel)) = self.tread_m[i] {
                 let tread = t + s.legs[i].wheel_travel_m - travel;
                 dx = dx.max((margin - tread).min(0.0));
             }
-            if self.face_x[i].is_some() {
-                dx = dx.min(0.0);
+            if let Some(f) = forward[i] {
+                dx = dx.min(f);
             }
             self.relocated_dx[i] = dx;
             self.targets[i] = Some(Self::ankle(s, l) + Vector3::new(dx, 0.0, 0.0));
@@ -1387,6 +1416,9 @@ impl GaitPlanner {
             let mut x = shift_x;
             while x > -0.05 && !clear(x) {
                 x -= 0.005;
+            }
+            if meets_next {
+                x = x.min(off[i].x + self.relocated_dx[i]);
             }
             if self.face_x[i].is_some() {
                 x = x.max(off[i].x + 0.01);
@@ -1489,9 +1521,10 @@ impl GaitPlanner {
 
     /// The chassis raise in [0, `gait.max_raise_m`] (5 mm steps) for the posture `at(raise)`:
     /// the least for which the support plan of every leg that may lift next succeeds from
-    /// that posture and from 5 mm lower. Where none does, or no leg lifts next, the raise that
+    /// that posture and from 5 mm lower, and the links of every leg that meets the step next
+    /// pass `gait.edge_clearance_m` from its edge with the wheel at the face. Where none does, or no leg lifts next, the raise that
     /// leaves the most x reach, with the knee margin, to the leg with the least (the smaller of
-    /// its reach behind and ahead of its x); legs at one height get 0 (raising only shortens
+    /// its reach behind and ahead of its x), among the raises that keep the links clear; legs at one height get 0 (raising only shortens
     /// their reach), a leg folded on a high step gains reach as the chassis rises while the
     /// legs below lose it.
     fn posture_raise(&self, s: &proto::SensingState, at: &impl Fn(f64) -> [Point3<f64>; 4]) -> f64 {
@@ -1518,11 +1551,25 @@ impl GaitPlanner {
                 .zip(&self.model.legs)
                 .all(|(a, leg)| leg.inverse(a, margin).is_ok())
         };
-        if let Some(r) = raises
-            .iter()
-            .copied()
-            .find(|r| !next.is_empty() && reach_ok(*r) && plans_ok(*r) && plans_ok(*r - STEP_M))
-        {
+        // A leg below the step leans towards it as the chassis rises over its wheel (a rear leg
+        // stretches straight, its shank's top ahead of the wheel): in the drive that follows,
+        // its links must pass `gait.edge_clearance_m` from the edge when its wheel meets the
+        // face.
+        let step = self.mean_climbed_height();
+        let clear_ok = |raise: f64| {
+            at(raise).iter().zip(LegId::ALL).all(|(a, l)| {
+                !self.may_detect(l)
+                    || self.edge_clearance(l, a, a.x + self.model.wheel_radius_m, step)
+                        >= self.config.gait.edge_clearance_m
+            })
+        };
+        if let Some(r) = raises.iter().copied().find(|r| {
+            !next.is_empty()
+                && reach_ok(*r)
+                && clear_ok(*r)
+                && plans_ok(*r)
+                && plans_ok(*r - STEP_M)
+        }) {
             return r;
         }
         let least_reach = |raise: f64| {
@@ -1536,7 +1583,7 @@ impl GaitPlanner {
                 .fold(f64::INFINITY, f64::min)
         };
         let mut best = (least_reach(0.0), 0.0);
-        for &raise in &raises[1..] {
+        for &raise in raises[1..].iter().filter(|r| clear_ok(**r)) {
             let reach = least_reach(raise);
             // Strictly better only: ties stay at the lower chassis.
             if reach > best.0 + 1e-6 {
