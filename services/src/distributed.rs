@@ -3,8 +3,8 @@
 //! The same `start_*` functions run one service in its own process (`hwlv service`).
 //!
 //! The plant owns sim time. Each tick it publishes its readings and waits (bounded) for the
-//! joint targets computed from them; past the bound it reuses the last targets and counts a
-//! miss. Sensing answers readings with its state, the planner answers states with commands, leg
+//! joint targets computed from the readings of the tick before ([`TargetDelay`]: they travel
+//! while it steps); past the bound it reuses the last targets and counts a miss. Sensing answers readings with its state, the planner answers states with commands, leg
 //! control answers a state, with the commands the planner computed from the state before it, with
 //! joint targets (the planner works beside leg control, off the loop's critical path). Every
 //! receiver drops stale and duplicate messages by sequence number.
@@ -375,6 +375,25 @@ pub async fn start_logger(
     }))
 }
 
+/// The plant's actuation latency in lockstep: each step applies the joint targets computed
+/// from the reading of the tick before (the first step, the answer to its own reading), as a
+/// servo loop applies at sample k + 1 what it computed from sample k. Over zenoh the answer then
+/// travels through sensing and leg control while the plant steps, instead of after it; the
+/// direct loop applies the same latency, so that both make the same run.
+#[derive(Clone, Debug, Default)]
+pub struct TargetDelay {
+    previous: Option<[proto::LegJointTarget; 4]>,
+}
+
+impl TargetDelay {
+    /// The targets to apply this step, given the ones just computed.
+    pub fn push(&mut self, fresh: [proto::LegJointTarget; 4]) -> [proto::LegJointTarget; 4] {
+        let out = self.previous.take().unwrap_or_else(|| fresh.clone());
+        self.previous = Some(fresh);
+        out
+    }
+}
+
 /// Waits until `deadline` for the joint targets computed from `readings`; past it the last
 /// targets stay and the tick counts as missed.
 async fn wait_for_targets(
@@ -448,8 +467,9 @@ impl Interrupt {
 /// Who sets the pace of the plant.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Clock {
-    /// Each tick waits for the joint targets computed from its readings, at most `max_wait`;
-    /// past that the last targets are reused and the tick counts as missed. Deterministic.
+    /// Each tick waits for the joint targets computed from the readings of the tick before
+    /// ([`TargetDelay`]), at most `max_wait`; past that the last targets are reused and the tick
+    /// counts as missed. Deterministic.
     Lockstep { max_wait: Duration },
     /// The plant steps at wall-clock pace and uses the newest targets it has; a tick whose
     /// targets were not computed from the previous tick's readings counts as missed.
@@ -520,7 +540,29 @@ pub async fn run_plant(
     pace.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
     let mut previous_reading_ns = readings.header.sim_time_ns;
     let mut newest_source_ns = first.header.sim_time_ns;
+    // Lockstep with a tick of latency ([`TargetDelay`]): the readings published and not yet
+    // answered, oldest first. Step k waits for the answer to the readings of tick k − 1, which
+    // travelled through sensing and leg control while the plant made step k − 1.
+    let mut in_flight: std::collections::VecDeque<proto::SensorReadings> =
+        std::collections::VecDeque::with_capacity(2);
     for _ in 0..steps {
+        if let Clock::Lockstep { max_wait } = clock {
+            if in_flight.len() >= 2 {
+                if let Some(r) = in_flight.pop_front() {
+                    let deadline = tokio::time::Instant::now() + max_wait;
+                    wait_for_targets(
+                        &mut rx_t,
+                        &robot,
+                        &mut filter,
+                        &r,
+                        &mut last,
+                        deadline,
+                        &mut report.missed_ticks,
+                    )
+                    .await?;
+                }
+            }
+        }
         if clock == Clock::Realtime {
             pace.tick().await;
             // The newest targets that have arrived.
@@ -550,19 +592,8 @@ pub async fn run_plant(
         // Built once: published, then observed by reference (no copy per tick).
         let truth = proto::Message::GroundTruth(plant.truth());
         put(&truth_out, &truth).await?;
-        // Lockstep: wait for this tick's targets.
-        if let Clock::Lockstep { max_wait } = clock {
-            let deadline = tokio::time::Instant::now() + max_wait;
-            wait_for_targets(
-                &mut rx_t,
-                &robot,
-                &mut filter,
-                &readings,
-                &mut last,
-                deadline,
-                &mut report.missed_ticks,
-            )
-            .await?;
+        if matches!(clock, Clock::Lockstep { .. }) {
+            in_flight.push_back(readings.clone());
         }
         // Planner status: phases, and the end of the run.
         while let Ok(bytes) = rx_st.try_recv() {
@@ -714,8 +745,10 @@ pub fn run_direct_observed(
     let steps = (seconds / dt).round() as u64;
     let mut linger = (linger_s / dt).round() as u64;
     let wall = Instant::now();
-    // Leg control answers each state with the commands of the state before, as over zenoh.
+    // Leg control answers each state with the commands of the state before, and the plant
+    // applies the targets of the tick before, as over zenoh.
     let mut pairing = CommandPairing::default();
+    let mut delay = TargetDelay::default();
     for _ in 0..steps {
         let readings = plant.sensors();
         let s = sensing.step(&readings);
@@ -728,7 +761,7 @@ pub fn run_direct_observed(
             anyhow::bail!("leg control had no commands for state {seq}");
         };
         let t = control.step(&s, &c, dt);
-        plant.set_targets(&t.legs);
+        plant.set_targets(&delay.push(t.legs.clone()));
         plant.step();
         report.ticks += 1;
         let truth = plant.truth();

@@ -4,6 +4,7 @@
 //! `cargo run --release -p hwlv-tests --example climb_trace -- HEIGHT [SECONDS] [STEP_X]`
 #![allow(clippy::unwrap_used)]
 
+use hwlv_services::distributed::TargetDelay;
 use hwlv_services::leg_control::{CommandPairing, LegControl};
 use hwlv_services::metrics::ClimbObserver;
 use hwlv_services::planner::GaitPlanner;
@@ -49,8 +50,10 @@ fn main() {
         .ok()
         .map(|v| v.parse().unwrap());
     let mut min_mos = f64::INFINITY;
-    // As in `run_direct`: leg control answers each state with the commands of the one before.
+    // As in `run_direct`: leg control answers each state with the commands of the one before,
+    // the plant applies the targets of the tick before.
     let mut pairing = CommandPairing::default();
+    let mut delay = TargetDelay::default();
     for _ in 0..(seconds / dt) as u64 {
         let s = sensing.step(&plant.sensors());
         let (cmds, status) = planner.step(&s);
@@ -58,7 +61,7 @@ fn main() {
         pairing.push_commands(cmds);
         let (s, c) = pairing.answerable().unwrap();
         let t = control.step(&s, &c, dt);
-        plant.set_targets(&t.legs);
+        plant.set_targets(&delay.push(t.legs.clone()));
         plant.step();
         let truth = plant.truth();
         observer.observe(status.phase, status.lifted_leg, &truth);
