@@ -54,6 +54,7 @@ fn main() {
     // the plant applies the targets of the tick before.
     let mut pairing = CommandPairing::default();
     let mut delay = TargetDelay::default();
+    let mut linger = (10.0 / dt).round() as u64;
     for _ in 0..(seconds / dt) as u64 {
         let s = sensing.step(&plant.sensors());
         let (cmds, status) = planner.step(&s);
@@ -234,8 +235,12 @@ fn main() {
                 }
             }
         }
+        // As `run_direct`, 10 s on after the planner's end (a failure's safe stance shows).
         if planner.finished() {
-            break;
+            if linger == 0 {
+                break;
+            }
+            linger -= 1;
         }
     }
     println!("failure: {:?}", planner.failure());

@@ -168,15 +168,13 @@ fn flat_ground_drives_the_distance_and_reports_no_step() {
     );
 }
 
-#[test]
-fn a_step_too_high_is_refused_in_a_stable_stance() {
-    let c = Config::default();
-    let run = climb(&c, 0.30, 0.3, 60.0);
+/// The climb failed safe for `why`: it held three legs with margin while it tried and to its
+/// end, and after the failure the robot still stands on at least `wheels` wheels, the chassis
+/// level and clear of the terrain.
+fn assert_failed_safe(c: &Config, run: &DirectRun, why: &str, wheels: usize) {
     assert_eq!(run.report.final_phase, Phase::Failed);
-    let why = run.report.failure(true).unwrap();
-    assert!(why.contains("higher than the leg can climb"), "{why}");
-    // It held three legs with margin while it tried, and six seconds after the failure the
-    // free leg is back on the ground: the robot stands on four wheels.
+    let failure = run.report.failure(true).unwrap();
+    assert!(failure.contains(why), "{failure}");
     assert!(run.report.metrics.min_mos_m.unwrap() >= c.planner.min_mos_m);
     let t = run.plant.truth();
     assert!(
@@ -184,12 +182,45 @@ fn a_step_too_high_is_refused_in_a_stable_stance() {
         "the chassis stands: {:?}",
         t.chassis.position_m
     );
-    assert_eq!(t.terrain_contacts, 0);
-    for leg in LegId::ALL {
-        assert!(
-            t.legs[leg.index()].contact.is_some(),
-            "{leg} on the ground; events {:?}",
-            run.planner.events()
-        );
-    }
+    let [x, y, _, _] = t.chassis.orientation_xyzw;
+    assert!(
+        x.abs() < 0.05 && y.abs() < 0.05,
+        "the chassis tilts: {:?}",
+        t.chassis
+    );
+    let parts = run.plant.terrain_contact_parts();
+    assert!(
+        !parts.iter().any(|p| p.contains("chassis")),
+        "the chassis on the terrain: {parts:?}"
+    );
+    let down = LegId::ALL
+        .iter()
+        .filter(|l| t.legs[l.index()].contact.is_some())
+        .count();
+    assert!(
+        down >= wheels,
+        "{down} wheels on the ground; events {:?}",
+        run.planner.events()
+    );
+}
+
+#[test]
+fn a_step_too_high_is_refused_in_a_stable_stance() {
+    let c = Config::default();
+    let run = climb(&c, 0.30, 0.3, 60.0);
+    assert_failed_safe(&c, &run, "higher than the leg can climb", 4);
+    assert_eq!(run.plant.truth().terrain_contacts, 0);
+}
+
+/// At 0.18 m the front legs climb, and the first rear leg gets its wheel above the edge but,
+/// folded high over its hip, cannot reach over it: it backs off and lowers rather than land on
+/// the edge's corner (from which it slipped and the robot fell). The ground below is then out
+/// of its reach from the raised, shifted chassis: the robot stands on its three support wheels,
+/// with the margin the plan gave it.
+#[test]
+fn a_step_the_rear_legs_cannot_get_over_fails_safe() {
+    let c = Config::default();
+    let run = climb(&c, 0.18, 0.3, 150.0);
+    assert_failed_safe(&c, &run, "did not get over the edge", 3);
+    assert_eq!(run.report.legs_climbed, 2);
 }

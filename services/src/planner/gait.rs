@@ -1088,6 +1088,39 @@ impl GaitPlanner {
                     self.until = self.now;
                 }
                 _ => {
+                    // A leg that did not get over (the plan said it reaches, but a leg folded
+                    // high over its hip stalls at its joint limits) would land on the edge's
+                    // corner and slip off it: off the face and down instead, failing safe.
+                    let a = Self::ankle(s, leg);
+                    let target = self.targets[leg.index()].unwrap_or(a);
+                    let short = target.x - a.x;
+                    if short > g.over_edge_shortfall_m {
+                        // Back off the face (5 mm steps, up to 5 cm more) to where the leg,
+                        // lowered, reaches the ground with its links clear of the edge (where
+                        // the wheel pressed the face); else where it reaches the ground at all.
+                        let edge_x = self.press_x + self.model.wheel_radius_m;
+                        let h = a.z - self.ground_z - g.over_rise_m;
+                        let least = g.back_off_m + self.model.wheel_radius_m;
+                        let backs: Vec<f64> = (0..=10).map(|k| least + 0.005 * k as f64).collect();
+                        let down = |b: f64| Point3::new(a.x - b, a.y, self.ground_z);
+                        let reaches = |b: f64| self.model.leg(leg).inverse(&down(b), 0.0).is_ok();
+                        let clear = |b: f64| {
+                            self.edge_clearance(leg, &down(b), edge_x, h) >= g.edge_clearance_m
+                        };
+                        let back = backs
+                            .iter()
+                            .copied()
+                            .find(|b| reaches(*b) && clear(*b))
+                            .or_else(|| backs.iter().copied().find(|b| reaches(*b)))
+                            .unwrap_or(least);
+                        self.targets[leg.index()] = Some(Point3::new(a.x - back, a.y, a.z));
+                        self.until = self.now + self.motion_time(back, g.free_leg_speed_m_s);
+                        self.fail(format!(
+                            "{leg}: did not get over the edge ({short:.3} m short of {:.3} m ahead): step too high for this leg here",
+                            g.over_edge_m
+                        ));
+                        return self.hold_all();
+                    }
                     self.lowest = (f64::INFINITY, self.now);
                     self.enter(Phase::Touchdown, format!("{leg} over the edge; lowering"));
                 }
