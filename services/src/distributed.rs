@@ -4,10 +4,11 @@
 //!
 //! The plant owns sim time. Each tick it publishes its readings and waits (bounded) for the
 //! joint targets computed from the readings of the tick before ([`TargetDelay`]: they travel
-//! while it steps); past the bound it reuses the last targets and counts a miss. Sensing answers readings with its state, the planner answers states with commands, leg
-//! control answers a state, with the commands the planner computed from the state before it, with
-//! joint targets (the planner works beside leg control, off the loop's critical path). Every
-//! receiver drops stale and duplicate messages by sequence number.
+//! while it steps); past the bound it reuses the last targets and counts a miss. Sensing answers
+//! readings with its state, the planner answers states with commands, leg control answers a
+//! state, with the commands the planner computed from the state before it, with joint targets
+//! (the planner works beside leg control, off the loop's critical path). Every receiver drops
+//! stale and duplicate messages by sequence number.
 
 use std::time::{Duration, Instant};
 

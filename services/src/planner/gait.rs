@@ -1555,11 +1555,12 @@ impl GaitPlanner {
     /// The chassis raise in [0, `gait.max_raise_m`] (5 mm steps) for the posture `at(raise)`:
     /// the least for which the support plan of every leg that may lift next succeeds from
     /// that posture and from 5 mm lower, and the links of every leg that meets the step next
-    /// pass `gait.edge_clearance_m` from its edge with the wheel at the face. Where none does, or no leg lifts next, the raise that
-    /// leaves the most x reach, with the knee margin, to the leg with the least (the smaller of
-    /// its reach behind and ahead of its x), among the raises that keep the links clear; legs at one height get 0 (raising only shortens
-    /// their reach), a leg folded on a high step gains reach as the chassis rises while the
-    /// legs below lose it.
+    /// pass `gait.edge_clearance_m` from its edge with the wheel at the face. Where none does,
+    /// or no leg lifts next, the raise that leaves the most x reach, with the knee margin, to
+    /// the leg with the least (the smaller of its reach behind and ahead of its x), among the
+    /// raises that keep the links clear; legs at one height get 0 (raising only shortens their
+    /// reach), a leg folded on a high step gains reach as the chassis rises while the legs
+    /// below lose it.
     fn posture_raise(&self, s: &proto::SensingState, at: &impl Fn(f64) -> [Point3<f64>; 4]) -> f64 {
         const STEP_M: f64 = 0.005;
         let margin = self.config.planner.knee_margin_deg.to_radians();
