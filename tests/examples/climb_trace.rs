@@ -186,6 +186,19 @@ fn main() {
                 .map(|l| format!("({:.1},{:.1})", l.force_world_n[0], l.force_world_n[2]))
                 .collect();
             println!("          sensed F (x,z) {}", fs.join(" "));
+            let tf: Vec<String> = truth
+                .legs
+                .iter()
+                .map(|l| {
+                    l.contact.as_ref().map_or("air".into(), |c| {
+                        format!(
+                            "({:.1},{:.1},{:.1})",
+                            c.force_n[0], c.force_n[1], c.force_n[2]
+                        )
+                    })
+                })
+                .collect();
+            println!("          true contact F (x,y,z) in W {}", tf.join(" "));
             let ap: Vec<String> = s
                 .legs
                 .iter()
