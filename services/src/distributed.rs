@@ -395,13 +395,13 @@ impl TargetDelay {
     }
 }
 
-/// Waits until `deadline` for the joint targets computed from `readings`; past it the last
-/// targets stay and the tick counts as missed.
+/// Waits until `deadline` for the joint targets computed from the readings of sim time
+/// `source_ns`; past it the last targets stay and the tick counts as missed.
 async fn wait_for_targets(
     rx: &mut mpsc::UnboundedReceiver<Vec<u8>>,
     robot: &proto::RobotId,
     filter: &mut proto::SeqFilter,
-    readings: &proto::SensorReadings,
+    source_ns: u64,
     last: &mut [proto::LegJointTarget; 4],
     deadline: tokio::time::Instant,
     missed: &mut u64,
@@ -415,7 +415,7 @@ async fn wait_for_targets(
                 if !filter.accept(&t.header).is_accepted() {
                     continue;
                 }
-                if t.header.sim_time_ns == readings.header.sim_time_ns {
+                if t.header.sim_time_ns == source_ns {
                     *last = t.legs;
                     return Ok(());
                 }
@@ -541,21 +541,22 @@ pub async fn run_plant(
     pace.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
     let mut previous_reading_ns = readings.header.sim_time_ns;
     let mut newest_source_ns = first.header.sim_time_ns;
-    // Lockstep with a tick of latency ([`TargetDelay`]): the readings published and not yet
-    // answered, oldest first. Step k waits for the answer to the readings of tick k − 1, which
-    // travelled through sensing and leg control while the plant made step k − 1.
-    let mut in_flight: std::collections::VecDeque<proto::SensorReadings> =
+    // Lockstep with a tick of latency ([`TargetDelay`]): the sim times of the readings
+    // published and not yet answered, oldest first. Step k waits for the answer to the readings
+    // of tick k − 1, which travelled through sensing and leg control while the plant made step
+    // k − 1.
+    let mut in_flight: std::collections::VecDeque<u64> =
         std::collections::VecDeque::with_capacity(2);
     for _ in 0..steps {
         if let Clock::Lockstep { max_wait } = clock {
             if in_flight.len() >= 2 {
-                if let Some(r) = in_flight.pop_front() {
+                if let Some(source_ns) = in_flight.pop_front() {
                     let deadline = tokio::time::Instant::now() + max_wait;
                     wait_for_targets(
                         &mut rx_t,
                         &robot,
                         &mut filter,
-                        &r,
+                        source_ns,
                         &mut last,
                         deadline,
                         &mut report.missed_ticks,
@@ -594,7 +595,7 @@ pub async fn run_plant(
         let truth = proto::Message::GroundTruth(plant.truth());
         put(&truth_out, &truth).await?;
         if matches!(clock, Clock::Lockstep { .. }) {
-            in_flight.push_back(readings.clone());
+            in_flight.push_back(readings.header.sim_time_ns);
         }
         // Planner status: phases, and the end of the run.
         while let Ok(bytes) = rx_st.try_recv() {
