@@ -840,8 +840,11 @@ impl Plant {
             let pose1 = self.colliders.get(pair.collider1).map(|c| *c.position());
             for m in pair.manifolds() {
                 let n = m.data.normal;
-                let t1 = n.orthonormal_vector();
-                let t2 = n.cross(t1);
+                // The solver builds its friction basis from the force direction on collider1,
+                // −n (rapier's `compute_tangent_contact_directions`); the basis of +n differs
+                // in sign (across the leg plane on the ground, vertically on a step face).
+                let t1 = (-n).orthonormal_vector();
+                let t2 = (-n).cross(t1);
                 for p in &m.points {
                     let imp = p.data.impulse as f64;
                     let ti = p.data.tangent_impulse;

@@ -388,3 +388,60 @@ fn starts_on_a_plateau_and_stands_on_stairs() {
     let sum: f64 = LegId::ALL.iter().map(|l| true_force(&t, *l).z).sum();
     assert!((sum - p.model().total_weight_n()).abs() < 0.01 * p.model().total_weight_n());
 }
+
+#[test]
+fn standing_abduction_torques_balance_the_true_contact_forces() {
+    // Statics of each leg about its θ1 axis (x of {P}): the servo's torque, the moment of the true
+    // contact force (normal and friction) at its point and the links' weights sum to zero. The
+    // friction across the leg plane (F_y) has a lever of about 0.3 m here, so a sign error in
+    // the truth's friction basis shows as more than 1 N·m.
+    let (_, mut p) = standing();
+    let m = p.model().clone();
+    let t = p.truth();
+    let r = p.sensors();
+    assert!(r.imu.roll_rad.abs() < 0.01 && r.imu.pitch_rad.abs() < 0.01);
+    let chassis = Vector3::from(t.chassis.position_m);
+    let torques = p.servo_torques();
+    let mut lateral = 0.0f64;
+    for leg in LegId::ALL {
+        let i = leg.index();
+        let q = JointAngles::from(r.legs[i].joint_angles_rad);
+        let hip = Point3::from(m.leg(leg).hip_in_platform_m);
+        let arm = |p: &Point3<f64>| Vector3::x().cross(&(p - hip));
+        let contact = t.legs[i].contact.as_ref().unwrap();
+        let at = Point3::from(Vector3::from(contact.point_m) - chassis);
+        let f = Vector3::from(contact.force_n);
+        lateral = lateral.max(f.y.abs());
+        let mp = m.leg_mass_points(leg, &q);
+        let lm = &m.leg_masses;
+        let g = Vector3::new(0.0, 0.0, -G);
+        let weights = [
+            (mp.hip_m, lm.hip_kg),
+            (mp.thigh_m, lm.thigh_kg),
+            (mp.shank_m, lm.shank_kg),
+            (mp.sensor_arm_m, 0.5 * lm.sensor_kg),
+            (mp.sensor_slider_m, 0.5 * lm.sensor_kg),
+            (mp.wheel_m, lm.wheel_kg),
+        ]
+        .iter()
+        .map(|(p, kg)| arm(p).dot(&(g * *kg)))
+        .sum::<f64>();
+        let residual = torques[i][0] + arm(&at).dot(&f) + weights;
+        println!(
+            "{leg}: F {:.2?} N, residual {residual:+.3} N·m",
+            f.as_slice()
+        );
+        assert!(
+            residual.abs() < 0.25,
+            "{leg}: servo {:+.3} N·m, contact {:+.3} N·m (F {:.2?}), weights {weights:+.3} N·m: \
+             residual {residual:+.3} N·m",
+            torques[i][0],
+            arm(&at).dot(&f),
+            f.as_slice()
+        );
+    }
+    assert!(
+        lateral > 1.0,
+        "the stance stores some lateral friction: {lateral} N"
+    );
+}
