@@ -10,7 +10,16 @@ use proptest::prelude::*;
 
 mod common;
 
-const CASES: u32 = 10_000;
+/// Inputs per never-panic property: 10 000 each (40 000 in all) unless `HWLV_FUZZ_CASES` says
+/// otherwise; `HWLV_FUZZ_CASES=250000` gives the million of the reliability run (RELIABILITY.md).
+fn cases() -> u32 {
+    match std::env::var("HWLV_FUZZ_CASES") {
+        Err(_) => 10_000,
+        Ok(v) => v.trim().parse().unwrap_or_else(|_| {
+            panic!("HWLV_FUZZ_CASES must be a whole number of cases per property, not {v:?}")
+        }),
+    }
+}
 
 /// Any finite f64 (every bit pattern except NaN and ±inf), with small "physical" values mixed in.
 fn finite() -> BoxedStrategy<f64> {
@@ -319,7 +328,7 @@ fn check_any_input(bytes: &[u8]) -> Result<(), TestCaseError> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(CASES))]
+    #![proptest_config(ProptestConfig::with_cases(cases()))]
 
     #[test]
     fn random_bytes_never_panic(bytes in prop::collection::vec(any::<u8>(), 0..1200)) {

@@ -18,7 +18,8 @@ use tokio::sync::{mpsc, watch};
 use hwlv_protocol as proto;
 use hwlv_sim::{Config, Plant, Terrain};
 
-use crate::leg_control::{CommandPairing, LegControl};
+use crate::inbox::{Inbox, Refusals};
+use crate::leg_control::{CommandPairing, LegControl, StateClock};
 use crate::logger::{Logger, LoggerCounts};
 use crate::metrics::{ClimbMetrics, ClimbObserver};
 use crate::net::open_loopback_mesh;
@@ -50,6 +51,9 @@ pub struct RunReport {
     pub metrics: ClimbMetrics,
     /// Stopped from outside (SIGINT or SIGTERM) before its end.
     pub interrupted: bool,
+    /// Payloads each service refused (not a frame of this version, another robot, a NaN field,
+    /// the wrong message on a key), by service name; services that refused nothing are absent.
+    pub refused: std::collections::BTreeMap<&'static str, Refusals>,
 }
 
 impl RunReport {
@@ -64,6 +68,14 @@ impl RunReport {
             legs_climbed: 0,
             metrics: ClimbMetrics::default(),
             interrupted: false,
+            refused: Default::default(),
+        }
+    }
+
+    /// Adds what one service refused.
+    pub fn add_refusals(&mut self, service: &'static str, r: &Refusals) {
+        if r.total() > 0 {
+            self.refused.entry(service).or_default().merge(r);
         }
     }
 
@@ -179,25 +191,20 @@ async fn put(p: &zenoh::pubsub::Publisher<'_>, msg: &proto::Message) -> anyhow::
         .map_err(|e| anyhow!("put: {e}"))
 }
 
-/// Decodes a payload of the expected kind for this robot, or `None` (refused).
-fn decode_for(robot: &proto::RobotId, bytes: &[u8]) -> Option<proto::Message> {
-    match proto::decode(bytes) {
-        Ok(m) if &m.header().robot == robot => Some(m),
-        _ => None,
-    }
-}
-
 /// A service that answers each fresh message on `input` (for this robot, in sequence) with the
-/// messages `handle` returns, each sent on the output at its index.
+/// messages `handle` returns, each sent on the output at its index. The task returns what its
+/// [`Inbox`] refused.
 async fn spawn_responder(
     session: &zenoh::Session,
-    input: String,
+    service: &'static str,
+    input: proto::Stream,
     outputs: Vec<String>,
     robot: proto::RobotId,
     mut stop: watch::Receiver<bool>,
     mut handle: impl FnMut(proto::Message) -> Vec<(usize, proto::Message)> + Send + 'static,
-) -> anyhow::Result<tokio::task::JoinHandle<()>> {
-    let (sub, mut rx) = subscribe(session, input).await?;
+) -> anyhow::Result<tokio::task::JoinHandle<Refusals>> {
+    let (sub, mut rx) = subscribe(session, input.key(&robot)).await?;
+    let mut inbox = Inbox::new(service, &robot);
     let mut outs = Vec::with_capacity(outputs.len());
     for key in outputs {
         outs.push(publisher(session, key).await?);
@@ -212,15 +219,16 @@ async fn spawn_responder(
             tokio::select! {
                 _ = stop.changed() => break,
                 Some(bytes) = rx.recv() => {
-                    let Some(m) = decode_for(&robot, &bytes) else { continue };
+                    let Some(m) = inbox.accept(input, &bytes) else { continue };
                     if !filter.accept(m.header()).is_accepted() { continue }
                     for (i, reply) in handle(m) {
                         let Some(out) = outs.get(i) else { continue };
-                        if put(out, &reply).await.is_err() { return }
+                        if put(out, &reply).await.is_err() { return inbox.refusals().clone() }
                     }
                 }
             }
         }
+        inbox.refusals().clone()
     }))
 }
 
@@ -230,11 +238,12 @@ pub async fn start_sensing(
     config: &Config,
     robot: &proto::RobotId,
     stop: watch::Receiver<bool>,
-) -> anyhow::Result<tokio::task::JoinHandle<()>> {
+) -> anyhow::Result<tokio::task::JoinHandle<Refusals>> {
     let mut core = Sensing::new(config);
     spawn_responder(
         session,
-        proto::Stream::PlantSensors.key(robot),
+        "sensing",
+        proto::Stream::PlantSensors,
         vec![proto::Stream::SensingState.key(robot)],
         robot.clone(),
         stop,
@@ -258,12 +267,13 @@ pub async fn start_planner(
     config: &Config,
     robot: &proto::RobotId,
     stop: watch::Receiver<bool>,
-) -> anyhow::Result<tokio::task::JoinHandle<()>> {
+) -> anyhow::Result<tokio::task::JoinHandle<Refusals>> {
     let mut core = GaitPlanner::new(config)?;
     let mut last: Option<(proto::Phase, Option<hwlv_sim::LegId>, u8)> = None;
     spawn_responder(
         session,
-        proto::Stream::SensingState.key(robot),
+        "planner",
+        proto::Stream::SensingState,
         vec![
             proto::Stream::LegCommands.key(robot),
             proto::Stream::PlannerStatus.key(robot),
@@ -298,13 +308,14 @@ pub async fn start_leg_control(
     config: &Config,
     robot: &proto::RobotId,
     mut stop: watch::Receiver<bool>,
-) -> anyhow::Result<tokio::task::JoinHandle<()>> {
+) -> anyhow::Result<tokio::task::JoinHandle<Refusals>> {
     let (sub_s, mut rx_s) = subscribe(session, proto::Stream::SensingState.key(robot)).await?;
     let (sub_c, mut rx_c) = subscribe(session, proto::Stream::LegCommands.key(robot)).await?;
     let out = publisher(session, proto::Stream::JointTargets.key(robot)).await?;
     let mut core = LegControl::new(config);
-    let robot = robot.clone();
-    let dt = config.sim.time_step_s;
+    let mut inbox = Inbox::new("leg-control", robot);
+    let tick_s = config.sim.time_step_s;
+    let mut clock = StateClock::default();
     Ok(tokio::spawn(async move {
         let (_a, _b) = (sub_s, sub_c);
         wait_matched(&out).await;
@@ -314,26 +325,30 @@ pub async fn start_leg_control(
             tokio::select! {
                 _ = stop.changed() => break,
                 Some(bytes) = rx_s.recv() => {
-                    if let Some(proto::Message::SensingState(s)) = decode_for(&robot, &bytes) {
+                    let m = inbox.accept(proto::Stream::SensingState, &bytes);
+                    if let Some(proto::Message::SensingState(s)) = m {
                         if fs.accept(&s.header).is_accepted() { pairing.push_state(s); }
                     }
                 }
                 Some(bytes) = rx_c.recv() => {
-                    if let Some(proto::Message::LegCommands(c)) = decode_for(&robot, &bytes) {
+                    let m = inbox.accept(proto::Stream::LegCommands, &bytes);
+                    if let Some(proto::Message::LegCommands(c)) = m {
                         if fc.accept(&c.header).is_accepted() { pairing.push_commands(c); }
                     }
                 }
             }
             while let Some((state, cmds)) = pairing.answerable() {
+                let dt = clock.dt(state.header.sim_time_ns, tick_s);
                 let targets = core.step(&state, &cmds, dt);
                 if put(&out, &proto::Message::JointTargets(targets))
                     .await
                     .is_err()
                 {
-                    return;
+                    return inbox.refusals().clone();
                 }
             }
         }
+        inbox.refusals().clone()
     }))
 }
 
@@ -399,7 +414,7 @@ impl TargetDelay {
 /// `source_ns`; past it the last targets stay and the tick counts as missed.
 async fn wait_for_targets(
     rx: &mut mpsc::UnboundedReceiver<Vec<u8>>,
-    robot: &proto::RobotId,
+    inbox: &mut Inbox,
     filter: &mut proto::SeqFilter,
     source_ns: u64,
     last: &mut [proto::LegJointTarget; 4],
@@ -409,7 +424,9 @@ async fn wait_for_targets(
     loop {
         match tokio::time::timeout_at(deadline, rx.recv()).await {
             Ok(Some(bytes)) => {
-                let Some(proto::Message::JointTargets(t)) = decode_for(robot, &bytes) else {
+                let Some(proto::Message::JointTargets(t)) =
+                    inbox.accept(proto::Stream::JointTargets, &bytes)
+                else {
                     continue;
                 };
                 if !filter.accept(&t.header).is_accepted() {
@@ -495,6 +512,7 @@ pub async fn run_plant(
     let truth_out = publisher(session, key(proto::Stream::PlantTruth)).await?;
     let mut plant = Plant::new(config, terrain)?;
     let mut filter = proto::SeqFilter::new();
+    let mut inbox = Inbox::new("plant", &robot);
     let mut report = RunReport::new();
     let mut observer = ClimbObserver::new(plant.model().total_weight_n());
     let mut lifted = None;
@@ -516,7 +534,8 @@ pub async fn run_plant(
         .await?;
         match tokio::time::timeout(Duration::from_millis(50), rx_t.recv()).await {
             Ok(Some(bytes)) => {
-                if let Some(proto::Message::JointTargets(t)) = decode_for(&robot, &bytes) {
+                let m = inbox.accept(proto::Stream::JointTargets, &bytes);
+                if let Some(proto::Message::JointTargets(t)) = m {
                     if t.header.sim_time_ns == readings.header.sim_time_ns {
                         break t;
                     }
@@ -554,7 +573,7 @@ pub async fn run_plant(
                     let deadline = tokio::time::Instant::now() + max_wait;
                     wait_for_targets(
                         &mut rx_t,
-                        &robot,
+                        &mut inbox,
                         &mut filter,
                         source_ns,
                         &mut last,
@@ -569,7 +588,8 @@ pub async fn run_plant(
             pace.tick().await;
             // The newest targets that have arrived.
             while let Ok(bytes) = rx_t.try_recv() {
-                if let Some(proto::Message::JointTargets(t)) = decode_for(&robot, &bytes) {
+                let m = inbox.accept(proto::Stream::JointTargets, &bytes);
+                if let Some(proto::Message::JointTargets(t)) = m {
                     if filter.accept(&t.header).is_accepted() {
                         newest_source_ns = t.header.sim_time_ns;
                         last = t.legs;
@@ -599,7 +619,8 @@ pub async fn run_plant(
         }
         // Planner status: phases, and the end of the run.
         while let Ok(bytes) = rx_st.try_recv() {
-            if let Some(proto::Message::PlannerStatus(st)) = decode_for(&robot, &bytes) {
+            let m = inbox.accept(proto::Stream::PlannerStatus, &bytes);
+            if let Some(proto::Message::PlannerStatus(st)) = m {
                 report.record(&st);
                 lifted = st.lifted_leg;
             }
@@ -621,6 +642,7 @@ pub async fn run_plant(
     report.wall_time_s = wall.elapsed().as_secs_f64();
     report.sim_time_s = plant.sim_time_ns() as f64 * 1e-9;
     report.metrics = observer.metrics();
+    report.add_refusals("plant", inbox.refusals());
     drop((sub_t, sub_st));
     Ok(report)
 }
@@ -653,16 +675,30 @@ pub async fn run_in_process(
         _ => None,
     };
     let tasks = [
-        start_sensing(&sensing_s, config, &robot, stop_rx.clone()).await?,
-        start_planner(&planner_s, config, &robot, stop_rx.clone()).await?,
-        start_leg_control(&control_s, config, &robot, stop_rx.clone()).await?,
+        (
+            "sensing",
+            start_sensing(&sensing_s, config, &robot, stop_rx.clone()).await?,
+        ),
+        (
+            "planner",
+            start_planner(&planner_s, config, &robot, stop_rx.clone()).await?,
+        ),
+        (
+            "leg-control",
+            start_leg_control(&control_s, config, &robot, stop_rx.clone()).await?,
+        ),
     ];
-    let report = run_plant(&plant_s, config, terrain, seconds, clock, interrupt).await;
+    let mut report = run_plant(&plant_s, config, terrain, seconds, clock, interrupt).await;
     // Let the last messages reach the logger, then stop everything.
     tokio::time::sleep(Duration::from_millis(100)).await;
     let _ = stop_tx.send(true);
-    for t in tasks {
-        let _ = tokio::time::timeout(Duration::from_secs(2), t).await;
+    for (name, t) in tasks {
+        if let (Ok(Ok(refused)), Ok(r)) = (
+            tokio::time::timeout(Duration::from_secs(2), t).await,
+            &mut report,
+        ) {
+            r.add_refusals(name, &refused);
+        }
     }
     let counts = match logger {
         Some(task) => tokio::time::timeout(Duration::from_secs(30), task)

@@ -99,6 +99,32 @@ impl CommandPairing {
     }
 }
 
+/// The time step of each leg-control step, from the sim times of the sensing states it answers:
+/// the first steps by one plant tick (as in the direct loop), each later one by the sim time
+/// since the newest state before it (an older one by zero). A state the plant republished at
+/// start-up (the same sim time under the next sequence number) steps by zero and moves nothing,
+/// so a slow start-up cannot spin the wheels up or move a tip before sim time runs.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StateClock {
+    last_ns: Option<u64>,
+}
+
+impl StateClock {
+    /// The step for a state at `sim_time_ns`; `tick_s` is the plant's time step.
+    pub fn dt(&mut self, sim_time_ns: u64, tick_s: f64) -> f64 {
+        match self.last_ns {
+            None => {
+                self.last_ns = Some(sim_time_ns);
+                tick_s
+            }
+            Some(t) => {
+                self.last_ns = Some(t.max(sim_time_ns));
+                sim_time_ns.saturating_sub(t) as f64 * 1e-9
+            }
+        }
+    }
+}
+
 /// The leg control core.
 #[derive(Clone, Debug)]
 pub struct LegControl {
@@ -581,6 +607,34 @@ mod tests {
             }
             ref w => panic!("{w:?}"),
         }
+    }
+
+    #[test]
+    fn republished_states_step_by_zero_and_move_nothing() {
+        let c = Config::default();
+        let tick = c.sim.time_step_s;
+        let mut clock = StateClock::default();
+        let mut lc = LegControl::new(&c);
+        let drive: [proto::LegCommand; 4] =
+            std::array::from_fn(|_| proto::LegCommand::Drive { wheel_rad_s: 2.0 });
+        let wheel = |t: &proto::JointTargets| match t.legs[0].wheel {
+            proto::WheelCommand::Velocity { rad_s } => rad_s,
+            ref w => panic!("{w:?}"),
+        };
+        // The first state steps by a tick; fifty republications of it (sim time 0) step by 0.
+        let s = state(0);
+        assert_eq!(clock.dt(0, tick), tick);
+        let first = wheel(&lc.step(&s, &drive, tick));
+        assert!((first - c.control.wheel_accel_rad_s2 * tick).abs() < 1e-12);
+        for k in 1..=50 {
+            let dt = clock.dt(0, tick);
+            assert_eq!(dt, 0.0);
+            assert_eq!(wheel(&lc.step(&state(k), &drive, dt)), first);
+        }
+        // Sim time runs again: the next tick steps by a tick; an older state by zero.
+        assert!((clock.dt(1_000_000, tick) - 0.001).abs() < 1e-15);
+        assert_eq!(clock.dt(500_000, tick), 0.0);
+        assert!((clock.dt(2_000_000, tick) - 0.001).abs() < 1e-15);
     }
 
     #[test]

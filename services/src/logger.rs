@@ -106,6 +106,7 @@ pub fn open_recorder(
 /// The logger core.
 pub struct Logger {
     robot: proto::RobotId,
+    inbox: crate::inbox::Inbox,
     filters: [proto::SeqFilter; 6],
     counts: LoggerCounts,
     recorder: Option<Recorder>,
@@ -118,6 +119,7 @@ impl Logger {
     /// A logger that counts, and records when given a recorder.
     pub fn new(robot: proto::RobotId, recorder: Option<Recorder>) -> Logger {
         Logger {
+            inbox: crate::inbox::Inbox::new("logger", &robot),
             robot,
             filters: Default::default(),
             counts: LoggerCounts::default(),
@@ -147,12 +149,9 @@ impl Logger {
             return;
         };
         let stream = proto::Stream::ALL[i];
-        let msg = match proto::decode(bytes) {
-            Ok(m) if m.header().robot == self.robot && m.kind() == stream.kind() => m,
-            _ => {
-                self.counts.refused += 1;
-                return;
-            }
+        let Some(msg) = self.inbox.accept(stream, bytes) else {
+            self.counts.refused += 1;
+            return;
         };
         if !self.filters[i].accept(msg.header()).is_accepted() {
             self.counts.dropped += 1;

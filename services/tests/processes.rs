@@ -166,3 +166,178 @@ fn five_processes_run_the_gait_of_the_direct_loop() {
         report["wall_time_s"]
     );
 }
+
+/// Bad payloads, made as a faulty or hostile peer would, on a key of the robot.
+fn bad_payloads(stream: hwlv_protocol::Stream) -> Vec<Vec<u8>> {
+    use hwlv_protocol as proto;
+    let robot = |id: &str| proto::RobotId::new(id.to_string()).unwrap();
+    let targets = |id: &str| {
+        proto::encode(&proto::Message::JointTargets(proto::JointTargets {
+            header: proto::Header::new(robot(id), 1, 0),
+            legs: Default::default(),
+        }))
+    };
+    let good = targets("hwlv1");
+    let mut version = good.clone();
+    version[4] ^= 0x7f;
+    let mut nan = good.clone();
+    // θ1 of leg 1: the legs are the body's last 4 × (6 f64 + a wheel tag) bytes.
+    let at = good.len() - 4 * (6 * 8 + 1);
+    nan[at..at + 8].copy_from_slice(&f64::NAN.to_le_bytes());
+    // A valid message of a kind this key does not carry.
+    let wrong = if stream == proto::Stream::JointTargets {
+        proto::encode(&proto::Message::LegCommands(proto::LegCommands {
+            header: proto::Header::new(robot("hwlv1"), 1, 0),
+            legs: Default::default(),
+            source_seq: 0,
+        }))
+    } else {
+        good.clone()
+    };
+    vec![
+        b"\x00\x01 not a frame".to_vec(),
+        version,
+        nan,
+        good[..good.len() - 5].to_vec(),
+        targets("hwlv2"),
+        wrong,
+    ]
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_payloads_on_every_key_are_refused_counted_and_change_nothing() {
+    use hwlv_protocol::Stream;
+    let eps: Vec<String> = (0..5)
+        .map(|_| format!("tcp/127.0.0.1:{}", free_port()))
+        .collect();
+    let args = |k: usize, name: &str| -> Vec<String> {
+        let mut a = vec![name.to_string(), "--listen".into(), eps[k].clone()];
+        for e in &eps[..k] {
+            a.push("--connect".into());
+            a.push(e.clone());
+        }
+        a
+    };
+    let mut others: Vec<Guard> = ["sensing", "planner", "leg-control"]
+        .into_iter()
+        .enumerate()
+        .map(|(i, s)| service(&args(i + 1, s)))
+        .collect();
+    // The injector: a peer linked to every service, publishing bad payloads on each of the
+    // robot's keys every 10 ms while the plant runs.
+    let zc = hwlv_services::net::peer_config(&[eps[4].clone()], &eps[..4]).unwrap();
+    let session = zenoh::open(zc).await.unwrap();
+    let robot = hwlv_protocol::RobotId::new("hwlv1".to_string()).unwrap();
+    let (stop_tx, mut stop_rx) = tokio::sync::watch::channel(false);
+    let injector = {
+        let session = session.clone();
+        tokio::spawn(async move {
+            let mut sent = 0u64;
+            loop {
+                for s in Stream::ALL {
+                    for p in bad_payloads(s) {
+                        session.put(s.key(&robot), p).await.unwrap();
+                        sent += 1;
+                    }
+                }
+                tokio::select! {
+                    _ = stop_rx.changed() => return sent,
+                    _ = tokio::time::sleep(Duration::from_millis(10)) => {}
+                }
+            }
+        })
+    };
+    let plant_ep = eps[0].clone();
+    let plant = tokio::task::spawn_blocking(move || {
+        Command::new(env!("CARGO_BIN_EXE_hwlv"))
+            .args([
+                "service",
+                "plant",
+                "--listen",
+                &plant_ep,
+                "--step-height",
+                "0.08",
+                "--seconds",
+                "6",
+                "--json",
+            ])
+            .output()
+    })
+    .await
+    .unwrap()
+    .unwrap();
+    let _ = stop_tx.send(true);
+    let sent = injector.await.unwrap();
+    session.close().await.unwrap();
+    assert_eq!(plant.status.code(), Some(1), "{plant:?}");
+    let report: serde_json::Value = serde_json::from_slice(&plant.stdout).unwrap();
+    assert_eq!(report["ticks"], 6000, "{report}");
+    assert_eq!(report["missed_ticks"], 0, "{report}");
+
+    // Nothing changed: the phases of the direct loop, at the same ticks.
+    let c = Config::default();
+    let model = RobotModel::from_config(&c);
+    let front = model.nominal_ankles()[0].x + model.wheel_radius_m;
+    let terrain = Terrain::with_step(c.terrain.ground_size_m, front + 0.3, 0.08, 2.0);
+    let direct = run_direct(&c, &terrain, 6.0, 0.0).unwrap().report;
+    let ms = |t: f64| (t * 1e3).round() as u64;
+    let expected: Vec<(u64, String)> = direct
+        .phases
+        .iter()
+        .map(|p| (ms(p.t_s), p.phase.to_string()))
+        .collect();
+    let got: Vec<(u64, String)> = report["phases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            (
+                ms(p["t_s"].as_f64().unwrap()),
+                p["phase"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    assert_eq!(got, expected, "same phases at the same ticks");
+
+    // The plant refused every kind on its two inputs (joint targets, planner status).
+    let kinds = [
+        "not an hwlv frame",
+        "another protocol version",
+        "NaN or infinite field",
+        "malformed frame",
+        "another robot",
+        "wrong message for the key",
+    ];
+    let plant_refused = &report["refused_inputs"]["plant"];
+    for k in kinds {
+        assert!(plant_refused[k].as_u64().unwrap_or(0) > 0, "{k}: {report}");
+    }
+    let plant_err = String::from_utf8_lossy(&plant.stderr);
+    assert_eq!(
+        plant_err.matches("hwlv plant: refused a payload").count(),
+        kinds.len(),
+        "one report per kind: {plant_err}"
+    );
+    // SIGTERM: each other service prints what it refused; it reported each kind once.
+    for (g, name) in others.iter_mut().zip(["sensing", "planner", "leg-control"]) {
+        let pid = g.0.id().to_string();
+        Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+        let out = std::mem::replace(&mut g.0, Command::new("true").spawn().unwrap())
+            .wait_with_output()
+            .unwrap();
+        assert!(out.status.success(), "{name}: {out:?}");
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        for k in kinds {
+            assert!(stdout.contains(k), "{name} refused no {k:?}: {stdout}");
+        }
+        assert_eq!(
+            stderr
+                .matches(&format!("hwlv {name}: refused a payload"))
+                .count(),
+            kinds.len(),
+            "{name}: one report per kind: {stderr}"
+        );
+    }
+    eprintln!("bad payloads: {sent} injected; the plant refused {plant_refused}");
+}

@@ -257,6 +257,11 @@ pub fn print_report(
                 "ticks": report.ticks,
                 "missed_ticks": report.missed_ticks,
                 "interrupted": report.interrupted,
+                "refused_inputs": report
+                    .refused
+                    .iter()
+                    .map(|(k, r)| (k.to_string(), json!(r.by_kind().into_iter().collect::<std::collections::BTreeMap<_, _>>())))
+                    .collect::<serde_json::Map<_, _>>(),
                 "logger": logged.map(|l| json!({"received": l.received, "refused": l.refused, "dropped": l.dropped})),
                 "recording": recording.map(|p| p.display().to_string()),
                 "phases": phases,
@@ -279,6 +284,9 @@ pub fn print_report(
             report.sim_time_s / report.wall_time_s.max(1e-9),
             report.missed_ticks
         )?;
+        for (service, r) in &report.refused {
+            writeln!(out, "{service} refused inputs: {}.", r.summary())?;
+        }
         if let Some(l) = logged {
             let streams: Vec<String> = l.received.iter().map(|(k, n)| format!("{k} {n}")).collect();
             writeln!(

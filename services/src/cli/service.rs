@@ -205,7 +205,11 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
                 };
                 shutdown_signal().await?;
                 let _ = stop_tx.send(true);
-                let _ = task.await;
+                if let Ok(refused) = task.await {
+                    if refused.total() > 0 {
+                        writeln!(out, "refused inputs: {}", refused.summary())?;
+                    }
+                }
                 Ok(())
             }
         };

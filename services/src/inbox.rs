@@ -1,0 +1,241 @@
+//! What a receiver accepts: a frame of this protocol version, for its robot, of the kind its
+//! stream carries. Everything else is refused, counted by kind, and reported once per kind.
+//!
+//! A bad payload (corrupted bytes, another protocol version, a NaN or out-of-range field, a
+//! message for another robot, the wrong message on a key) must never panic a service or reach a
+//! core, and a flood of them must not flood the log: the first of each kind is reported with the
+//! key and the decoder's reason, the rest are only counted.
+
+use std::collections::BTreeMap;
+
+use hwlv_protocol as proto;
+
+/// Refused payloads by kind (see [`Refusals::KINDS`]).
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Refusals {
+    counts: BTreeMap<&'static str, u64>,
+}
+
+impl Refusals {
+    /// The kinds of refusal, as counted and reported.
+    pub const KINDS: [&'static str; 7] = [
+        "not an hwlv frame",
+        "another protocol version",
+        "unknown message kind",
+        "NaN or infinite field",
+        "malformed frame",
+        "another robot",
+        "wrong message for the key",
+    ];
+
+    /// All refusals.
+    pub fn total(&self) -> u64 {
+        self.counts.values().sum()
+    }
+
+    /// Refusals of one kind (one of [`Refusals::KINDS`]).
+    pub fn of(&self, kind: &str) -> u64 {
+        self.counts.get(kind).copied().unwrap_or(0)
+    }
+
+    /// The kinds seen, with their counts, in [`Refusals::KINDS`] order.
+    pub fn by_kind(&self) -> Vec<(&'static str, u64)> {
+        Self::KINDS
+            .iter()
+            .filter_map(|k| self.counts.get(k).map(|n| (*k, *n)))
+            .collect()
+    }
+
+    /// Adds another receiver's refusals.
+    pub fn merge(&mut self, other: &Refusals) {
+        for (k, n) in &other.counts {
+            *self.counts.entry(k).or_default() += n;
+        }
+    }
+
+    /// Counts one; true when it is the first of its kind.
+    fn count(&mut self, kind: &'static str) -> bool {
+        let n = self.counts.entry(kind).or_default();
+        *n += 1;
+        *n == 1
+    }
+
+    /// One line for a report: `3 another robot, 1 malformed frame`, or `none`.
+    pub fn summary(&self) -> String {
+        let parts: Vec<String> = self
+            .by_kind()
+            .iter()
+            .map(|(k, n)| format!("{n} {k}"))
+            .collect();
+        if parts.is_empty() {
+            "none".to_string()
+        } else {
+            parts.join(", ")
+        }
+    }
+}
+
+fn decode_error_kind(e: &proto::DecodeError) -> &'static str {
+    use proto::DecodeError as E;
+    match e {
+        E::BadMagic { .. } => Refusals::KINDS[0],
+        E::UnsupportedVersion { .. } => Refusals::KINDS[1],
+        E::UnknownKind(_) => Refusals::KINDS[2],
+        E::NonFinite { .. } => Refusals::KINDS[3],
+        _ => Refusals::KINDS[4],
+    }
+}
+
+/// One service's receiving side: decodes what arrives for `robot`, refuses the rest.
+#[derive(Clone, Debug)]
+pub struct Inbox {
+    service: &'static str,
+    robot: proto::RobotId,
+    refusals: Refusals,
+    reports: Vec<String>,
+    quiet: bool,
+}
+
+impl Inbox {
+    /// The receiving side of `service` (its name in reports) for `robot`; reports go to stderr.
+    pub fn new(service: &'static str, robot: &proto::RobotId) -> Inbox {
+        Inbox {
+            service,
+            robot: robot.clone(),
+            refusals: Refusals::default(),
+            reports: Vec::new(),
+            quiet: false,
+        }
+    }
+
+    /// The same, keeping its reports without printing them (tests, benchmarks).
+    pub fn quiet(service: &'static str, robot: &proto::RobotId) -> Inbox {
+        Inbox {
+            quiet: true,
+            ..Inbox::new(service, robot)
+        }
+    }
+
+    /// The message in `bytes`, received on `stream`'s key, if it is a valid frame for this
+    /// robot of the kind the stream carries; otherwise `None`, counted and (the first time of
+    /// its kind) reported.
+    pub fn accept(&mut self, stream: proto::Stream, bytes: &[u8]) -> Option<proto::Message> {
+        let refusal = match proto::decode(bytes) {
+            Err(e) => (decode_error_kind(&e), e.to_string()),
+            Ok(m) if m.header().robot != self.robot => (
+                Refusals::KINDS[5],
+                format!("a message for robot {:?}", m.header().robot.as_str()),
+            ),
+            Ok(m) if m.kind() != stream.kind() => (
+                Refusals::KINDS[6],
+                format!("{} where {} belong", m.kind(), stream.kind()),
+            ),
+            Ok(m) => return Some(m),
+        };
+        let (kind, why) = refusal;
+        if self.refusals.count(kind) {
+            let line = format!(
+                "hwlv {}: refused a payload on {}: {why} (further refusals of this kind are \
+                 counted, not reported)",
+                self.service,
+                stream.key(&self.robot)
+            );
+            if !self.quiet {
+                eprintln!("{line}");
+            }
+            self.reports.push(line);
+        }
+        None
+    }
+
+    /// What was refused so far.
+    pub fn refusals(&self) -> &Refusals {
+        &self.refusals
+    }
+
+    /// The reports made so far (one per kind of refusal).
+    pub fn reports(&self) -> &[String] {
+        &self.reports
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn robot(id: &str) -> proto::RobotId {
+        proto::RobotId::new(id.to_string()).unwrap()
+    }
+
+    fn targets(id: &str, seq: u64) -> proto::Message {
+        proto::Message::JointTargets(proto::JointTargets {
+            header: proto::Header::new(robot(id), seq, seq * 1_000_000),
+            legs: Default::default(),
+        })
+    }
+
+    #[test]
+    fn a_valid_message_passes_and_each_bad_kind_is_counted_and_reported_once() {
+        let mut inbox = Inbox::quiet("plant", &robot("hwlv1"));
+        let s = proto::Stream::JointTargets;
+        let good = proto::encode(&targets("hwlv1", 1));
+        assert_eq!(inbox.accept(s, &good), Some(targets("hwlv1", 1)));
+
+        let mut version = good.clone();
+        version[4] ^= 0x7f;
+        let mut nan = good.clone();
+        // The first f64 of the body: θ1 of leg 1, after the prefix and the header.
+        let at = good.len() - 4 * (6 * 8 + 1);
+        nan[at..at + 8].copy_from_slice(&f64::NAN.to_le_bytes());
+        let other = proto::encode(&targets("hwlv2", 2));
+        let wrong = proto::encode(&proto::Message::LegCommands(proto::LegCommands {
+            header: proto::Header::new(robot("hwlv1"), 3, 0),
+            legs: Default::default(),
+            source_seq: 0,
+        }));
+        let bad: [(&[u8], &str); 6] = [
+            (b"not a frame at all", "not an hwlv frame"),
+            (&version, "another protocol version"),
+            (&nan, "NaN or infinite field"),
+            (&good[..good.len() - 3], "malformed frame"),
+            (&other, "another robot"),
+            (&wrong, "wrong message for the key"),
+        ];
+        for _ in 0..3 {
+            for (bytes, _) in &bad {
+                assert_eq!(inbox.accept(s, bytes), None);
+            }
+        }
+        for (_, kind) in &bad {
+            assert_eq!(inbox.refusals().of(kind), 3, "{kind}");
+        }
+        assert_eq!(inbox.refusals().total(), 18);
+        assert_eq!(inbox.reports().len(), 6, "{:#?}", inbox.reports());
+        assert!(
+            inbox.reports()[0].contains("hwlv/hwlv1/"),
+            "{}",
+            inbox.reports()[0]
+        );
+        assert!(
+            inbox.reports()[4].contains("\"hwlv2\""),
+            "{}",
+            inbox.reports()[4]
+        );
+        // The good one still passes after all that.
+        let next = proto::encode(&targets("hwlv1", 4));
+        assert!(inbox.accept(s, &next).is_some());
+    }
+
+    #[test]
+    fn refusals_merge_and_summarise() {
+        let mut a = Refusals::default();
+        a.count("another robot");
+        a.count("another robot");
+        let mut b = Refusals::default();
+        b.count("malformed frame");
+        a.merge(&b);
+        assert_eq!(a.summary(), "1 malformed frame, 2 another robot");
+        assert_eq!(Refusals::default().summary(), "none");
+    }
+}
