@@ -119,6 +119,8 @@ pub enum WheelShape {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ServoConfig {
+    pub abduction_kp_nm_per_rad: f64,
+    pub abduction_kd_nm_s_per_rad: f64,
     pub hip_kp_nm_per_rad: f64,
     pub hip_kd_nm_s_per_rad: f64,
     pub hip_max_torque_nm: f64,
@@ -619,6 +621,7 @@ impl Validator<'_> {
 
         let sv = &c.servo;
         for (key, v) in [
+            ("servo.abduction_kp_nm_per_rad", sv.abduction_kp_nm_per_rad),
             ("servo.hip_kp_nm_per_rad", sv.hip_kp_nm_per_rad),
             ("servo.hip_max_torque_nm", sv.hip_max_torque_nm),
             ("servo.knee_kp_nm_per_rad", sv.knee_kp_nm_per_rad),
@@ -629,6 +632,7 @@ impl Validator<'_> {
             self.positive(key, v)?;
         }
         for (key, v) in [
+            ("servo.abduction_kd_nm_s_per_rad", sv.abduction_kd_nm_s_per_rad),
             ("servo.hip_kd_nm_s_per_rad", sv.hip_kd_nm_s_per_rad),
             ("servo.knee_kd_nm_s_per_rad", sv.knee_kd_nm_s_per_rad),
             ("servo.wheel_kd_nm_s_per_rad", sv.wheel_kd_nm_s_per_rad),

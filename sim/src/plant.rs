@@ -194,6 +194,19 @@ fn twist_angle(q: &UnitQuaternion<f64>, axis: &Vector3<f64>) -> f64 {
     2.0 * v.dot(axis).atan2(q.w)
 }
 
+/// Rapier's angular motor measures an angle by `sin(θ/2)` (the vector part of the joint's
+/// quaternion), so a stiffness `k` pulls with `k (sin(a/2) − sin(q/2))`, about `k/2 · (a − q)`.
+/// This factor, `(a − q) / (sin(a/2) − sin(q/2))`, makes the motor's pull `kp (a − q)`, the PD
+/// law the configuration states (the limit `2 / cos(q/2)` where `a = q`).
+fn half_angle_secant(a: f64, q: f64) -> f64 {
+    let ds = (a / 2.0).sin() - (q / 2.0).sin();
+    if (a - q).abs() > 1e-6 && ds.abs() > 1e-12 {
+        (a - q) / ds
+    } else {
+        2.0 / (q / 2.0).cos()
+    }
+}
+
 impl Plant {
     /// Builds the robot in its nominal posture, standing on `terrain` at x = y = 0.
     pub fn new(config: &Config, terrain: &Terrain) -> Result<Plant, PlantError> {
@@ -357,8 +370,8 @@ impl Plant {
                 .motor_model(MotorModel::ForceBased)
                 .motor_position(
                     0.0,
-                    servo.hip_kp_nm_per_rad as f32,
-                    servo.hip_kd_nm_s_per_rad as f32,
+                    (2.0 * servo.abduction_kp_nm_per_rad) as f32,
+                    servo.abduction_kd_nm_s_per_rad as f32,
                 )
                 .motor_max_force(servo.hip_max_torque_nm as f32);
             let hip_joint = impulse_joints.insert(chassis, hip, hip_joint, true);
@@ -622,16 +635,19 @@ impl Plant {
             let servo = self.servos[i].clone();
             // θ1: rapier motor on the impulse joint (target relative to the build posture).
             let max1 = sv.hip_max_torque_nm;
-            self.torques[i][0] = (sv.hip_kp_nm_per_rad * (servo.position_rad[0] - q[0])
-                + sv.hip_kd_nm_s_per_rad * (servo.velocity_rad_s[0] - v[0]))
+            self.torques[i][0] = (sv.abduction_kp_nm_per_rad * (servo.position_rad[0] - q[0])
+                + sv.abduction_kd_nm_s_per_rad * (servo.velocity_rad_s[0] - v[0]))
                 .clamp(-max1, max1);
             if let Some(j) = self.impulse_joints.get_mut(leg.hip_joint, false) {
+                let target = servo.position_rad[0] - leg.q_build[0];
                 j.data.set_motor(
                     JointAxis::AngX,
-                    (servo.position_rad[0] - leg.q_build[0]) as f32,
+                    target as f32,
                     servo.velocity_rad_s[0] as f32,
-                    sv.hip_kp_nm_per_rad as f32,
-                    sv.hip_kd_nm_s_per_rad as f32,
+                    (sv.abduction_kp_nm_per_rad
+                        * half_angle_secant(target, q[0] - leg.q_build[0]))
+                        as f32,
+                    sv.abduction_kd_nm_s_per_rad as f32,
                 );
                 j.data.set_motor_max_force(JointAxis::AngX, max1 as f32);
             }
