@@ -18,7 +18,7 @@ use tokio::sync::{mpsc, watch};
 use hwlv_protocol as proto;
 use hwlv_sim::{Config, Plant, Terrain};
 
-use crate::inbox::{Inbox, Refusals};
+use crate::inbox::{Inbox, InboxCounts};
 use crate::leg_control::{CommandPairing, LegControl, StateClock};
 use crate::logger::{Logger, LoggerCounts};
 use crate::metrics::{ClimbMetrics, ClimbObserver};
@@ -51,9 +51,9 @@ pub struct RunReport {
     pub metrics: ClimbMetrics,
     /// Stopped from outside (SIGINT or SIGTERM) before its end.
     pub interrupted: bool,
-    /// Payloads each service refused (not a frame of this version, another robot, a NaN field,
-    /// the wrong message on a key), by service name; services that refused nothing are absent.
-    pub refused: std::collections::BTreeMap<&'static str, Refusals>,
+    /// What each service's [`Inbox`] refused (not a frame of this version, another robot, a
+    /// NaN field, the wrong message on a key) and dropped (duplicates, stale), by service name.
+    pub inputs: std::collections::BTreeMap<&'static str, InboxCounts>,
 }
 
 impl RunReport {
@@ -68,15 +68,13 @@ impl RunReport {
             legs_climbed: 0,
             metrics: ClimbMetrics::default(),
             interrupted: false,
-            refused: Default::default(),
+            inputs: Default::default(),
         }
     }
 
-    /// Adds what one service refused.
-    pub fn add_refusals(&mut self, service: &'static str, r: &Refusals) {
-        if r.total() > 0 {
-            self.refused.entry(service).or_default().merge(r);
-        }
+    /// Adds what one service refused and dropped.
+    pub fn add_inputs(&mut self, service: &'static str, c: &InboxCounts) {
+        self.inputs.entry(service).or_default().merge(c);
     }
 
     /// The planner's status of one tick: phase, events, and the ground truth it stood on.
@@ -193,7 +191,7 @@ async fn put(p: &zenoh::pubsub::Publisher<'_>, msg: &proto::Message) -> anyhow::
 
 /// A service that answers each fresh message on `input` (for this robot, in sequence) with the
 /// messages `handle` returns, each sent on the output at its index. The task returns what its
-/// [`Inbox`] refused.
+/// [`Inbox`] refused and dropped.
 async fn spawn_responder(
     session: &zenoh::Session,
     service: &'static str,
@@ -202,7 +200,7 @@ async fn spawn_responder(
     robot: proto::RobotId,
     mut stop: watch::Receiver<bool>,
     mut handle: impl FnMut(proto::Message) -> Vec<(usize, proto::Message)> + Send + 'static,
-) -> anyhow::Result<tokio::task::JoinHandle<Refusals>> {
+) -> anyhow::Result<tokio::task::JoinHandle<InboxCounts>> {
     let (sub, mut rx) = subscribe(session, input.key(&robot)).await?;
     let mut inbox = Inbox::new(service, &robot);
     let mut outs = Vec::with_capacity(outputs.len());
@@ -214,21 +212,19 @@ async fn spawn_responder(
         for out in &outs {
             wait_matched(out).await;
         }
-        let mut filter = proto::SeqFilter::new();
         loop {
             tokio::select! {
                 _ = stop.changed() => break,
                 Some(bytes) = rx.recv() => {
-                    let Some(m) = inbox.accept(input, &bytes) else { continue };
-                    if !filter.accept(m.header()).is_accepted() { continue }
+                    let Some(m) = inbox.fresh(input, &bytes) else { continue };
                     for (i, reply) in handle(m) {
                         let Some(out) = outs.get(i) else { continue };
-                        if put(out, &reply).await.is_err() { return inbox.refusals().clone() }
+                        if put(out, &reply).await.is_err() { return inbox.counts() }
                     }
                 }
             }
         }
-        inbox.refusals().clone()
+        inbox.counts()
     }))
 }
 
@@ -238,7 +234,7 @@ pub async fn start_sensing(
     config: &Config,
     robot: &proto::RobotId,
     stop: watch::Receiver<bool>,
-) -> anyhow::Result<tokio::task::JoinHandle<Refusals>> {
+) -> anyhow::Result<tokio::task::JoinHandle<InboxCounts>> {
     let mut core = Sensing::new(config);
     spawn_responder(
         session,
@@ -267,7 +263,7 @@ pub async fn start_planner(
     config: &Config,
     robot: &proto::RobotId,
     stop: watch::Receiver<bool>,
-) -> anyhow::Result<tokio::task::JoinHandle<Refusals>> {
+) -> anyhow::Result<tokio::task::JoinHandle<InboxCounts>> {
     let mut core = GaitPlanner::new(config)?;
     let mut last: Option<(proto::Phase, Option<hwlv_sim::LegId>, u8)> = None;
     spawn_responder(
@@ -308,7 +304,7 @@ pub async fn start_leg_control(
     config: &Config,
     robot: &proto::RobotId,
     mut stop: watch::Receiver<bool>,
-) -> anyhow::Result<tokio::task::JoinHandle<Refusals>> {
+) -> anyhow::Result<tokio::task::JoinHandle<InboxCounts>> {
     let (sub_s, mut rx_s) = subscribe(session, proto::Stream::SensingState.key(robot)).await?;
     let (sub_c, mut rx_c) = subscribe(session, proto::Stream::LegCommands.key(robot)).await?;
     let out = publisher(session, proto::Stream::JointTargets.key(robot)).await?;
@@ -319,22 +315,17 @@ pub async fn start_leg_control(
     Ok(tokio::spawn(async move {
         let (_a, _b) = (sub_s, sub_c);
         wait_matched(&out).await;
-        let (mut fs, mut fc) = (proto::SeqFilter::new(), proto::SeqFilter::new());
         let mut pairing = CommandPairing::default();
         loop {
             tokio::select! {
                 _ = stop.changed() => break,
                 Some(bytes) = rx_s.recv() => {
-                    let m = inbox.accept(proto::Stream::SensingState, &bytes);
-                    if let Some(proto::Message::SensingState(s)) = m {
-                        if fs.accept(&s.header).is_accepted() { pairing.push_state(s); }
-                    }
+                    let m = inbox.fresh(proto::Stream::SensingState, &bytes);
+                    if let Some(proto::Message::SensingState(s)) = m { pairing.push_state(s); }
                 }
                 Some(bytes) = rx_c.recv() => {
-                    let m = inbox.accept(proto::Stream::LegCommands, &bytes);
-                    if let Some(proto::Message::LegCommands(c)) = m {
-                        if fc.accept(&c.header).is_accepted() { pairing.push_commands(c); }
-                    }
+                    let m = inbox.fresh(proto::Stream::LegCommands, &bytes);
+                    if let Some(proto::Message::LegCommands(c)) = m { pairing.push_commands(c); }
                 }
             }
             while let Some((state, cmds)) = pairing.answerable() {
@@ -344,11 +335,11 @@ pub async fn start_leg_control(
                     .await
                     .is_err()
                 {
-                    return inbox.refusals().clone();
+                    return inbox.counts();
                 }
             }
         }
-        inbox.refusals().clone()
+        inbox.counts()
     }))
 }
 
@@ -410,40 +401,84 @@ impl TargetDelay {
     }
 }
 
+/// What became of the answer the lockstep plant waits for.
+// The large variant is the common one (every tick): boxing it would allocate per message.
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Debug, PartialEq)]
+pub enum Answer {
+    /// The joint targets computed from the readings waited for.
+    Found([proto::LegJointTarget; 4]),
+    /// An answer to later readings came first: the one waited for was lost (were it still to
+    /// come, its older sequence number would drop it as stale). Waiting longer is pointless.
+    Lost,
+    /// Nothing yet.
+    NotYet,
+}
+
+/// Pairs the joint targets that arrive with the tick the lockstep plant waits for: an answer
+/// to later readings is kept for its own tick (and tells that the one waited for was lost),
+/// so that one lost message costs one missed tick, not a wait on every tick after it.
+#[derive(Clone, Debug, Default)]
+pub struct AnswerMatch {
+    pending: Option<proto::JointTargets>,
+}
+
+impl AnswerMatch {
+    /// What is known of the answer to the readings of `source_ns` before waiting for it.
+    pub fn before_wait(&mut self, source_ns: u64) -> Answer {
+        match self.pending.take() {
+            Some(t) if t.header.sim_time_ns == source_ns => Answer::Found(t.legs),
+            Some(t) if t.header.sim_time_ns > source_ns => {
+                self.pending = Some(t);
+                Answer::Lost
+            }
+            _ => Answer::NotYet,
+        }
+    }
+
+    /// Fresh targets `t` arrived while waiting for the answer to `source_ns`.
+    pub fn offer(&mut self, t: proto::JointTargets, source_ns: u64) -> Answer {
+        use std::cmp::Ordering;
+        match t.header.sim_time_ns.cmp(&source_ns) {
+            Ordering::Equal => Answer::Found(t.legs),
+            Ordering::Greater => {
+                self.pending = Some(t);
+                Answer::Lost
+            }
+            // An answer to older readings (a start-up republication's): ignore it.
+            Ordering::Less => Answer::NotYet,
+        }
+    }
+}
+
 /// Waits until `deadline` for the joint targets computed from the readings of sim time
-/// `source_ns`; past it the last targets stay and the tick counts as missed.
+/// `source_ns`; past it, or as soon as it is known to be lost, the last targets stay and the
+/// tick counts as missed.
 async fn wait_for_targets(
     rx: &mut mpsc::UnboundedReceiver<Vec<u8>>,
     inbox: &mut Inbox,
-    filter: &mut proto::SeqFilter,
+    answers: &mut AnswerMatch,
     source_ns: u64,
     last: &mut [proto::LegJointTarget; 4],
     deadline: tokio::time::Instant,
     missed: &mut u64,
 ) -> anyhow::Result<()> {
-    loop {
-        match tokio::time::timeout_at(deadline, rx.recv()).await {
-            Ok(Some(bytes)) => {
-                let Some(proto::Message::JointTargets(t)) =
-                    inbox.accept(proto::Stream::JointTargets, &bytes)
-                else {
-                    continue;
-                };
-                if !filter.accept(&t.header).is_accepted() {
-                    continue;
-                }
-                if t.header.sim_time_ns == source_ns {
-                    *last = t.legs;
-                    return Ok(());
-                }
-            }
+    let mut answer = answers.before_wait(source_ns);
+    while answer == Answer::NotYet {
+        answer = match tokio::time::timeout_at(deadline, rx.recv()).await {
+            Ok(Some(bytes)) => match inbox.fresh(proto::Stream::JointTargets, &bytes) {
+                Some(proto::Message::JointTargets(t)) => answers.offer(t, source_ns),
+                _ => Answer::NotYet,
+            },
             Ok(None) => return Err(anyhow!("the joint-target subscription closed")),
-            Err(_) => {
-                *missed += 1;
-                return Ok(());
-            }
-        }
+            Err(_) => Answer::Lost,
+        };
     }
+    match answer {
+        Answer::Found(legs) => *last = legs,
+        _ => *missed += 1,
+    }
+    Ok(())
 }
 
 /// A stop request from outside the run (SIGINT or SIGTERM): the plant ends at the next tick and
@@ -511,8 +546,8 @@ pub async fn run_plant(
     let sensors_out = publisher(session, key(proto::Stream::PlantSensors)).await?;
     let truth_out = publisher(session, key(proto::Stream::PlantTruth)).await?;
     let mut plant = Plant::new(config, terrain)?;
-    let mut filter = proto::SeqFilter::new();
     let mut inbox = Inbox::new("plant", &robot);
+    let mut answers = AnswerMatch::default();
     let mut report = RunReport::new();
     let mut observer = ClimbObserver::new(plant.model().total_weight_n());
     let mut lifted = None;
@@ -534,7 +569,7 @@ pub async fn run_plant(
         .await?;
         match tokio::time::timeout(Duration::from_millis(50), rx_t.recv()).await {
             Ok(Some(bytes)) => {
-                let m = inbox.accept(proto::Stream::JointTargets, &bytes);
+                let m = inbox.fresh(proto::Stream::JointTargets, &bytes);
                 if let Some(proto::Message::JointTargets(t)) = m {
                     if t.header.sim_time_ns == readings.header.sim_time_ns {
                         break t;
@@ -551,7 +586,6 @@ pub async fn run_plant(
             Err(_) => {}
         }
     };
-    filter.accept(&first.header);
     let mut last = first.legs;
     let wall = Instant::now();
     let dt = config.sim.time_step_s;
@@ -574,7 +608,7 @@ pub async fn run_plant(
                     wait_for_targets(
                         &mut rx_t,
                         &mut inbox,
-                        &mut filter,
+                        &mut answers,
                         source_ns,
                         &mut last,
                         deadline,
@@ -588,12 +622,10 @@ pub async fn run_plant(
             pace.tick().await;
             // The newest targets that have arrived.
             while let Ok(bytes) = rx_t.try_recv() {
-                let m = inbox.accept(proto::Stream::JointTargets, &bytes);
+                let m = inbox.fresh(proto::Stream::JointTargets, &bytes);
                 if let Some(proto::Message::JointTargets(t)) = m {
-                    if filter.accept(&t.header).is_accepted() {
-                        newest_source_ns = t.header.sim_time_ns;
-                        last = t.legs;
-                    }
+                    newest_source_ns = t.header.sim_time_ns;
+                    last = t.legs;
                 }
             }
             if newest_source_ns != previous_reading_ns {
@@ -619,7 +651,7 @@ pub async fn run_plant(
         }
         // Planner status: phases, and the end of the run.
         while let Ok(bytes) = rx_st.try_recv() {
-            let m = inbox.accept(proto::Stream::PlannerStatus, &bytes);
+            let m = inbox.fresh(proto::Stream::PlannerStatus, &bytes);
             if let Some(proto::Message::PlannerStatus(st)) = m {
                 report.record(&st);
                 lifted = st.lifted_leg;
@@ -642,7 +674,7 @@ pub async fn run_plant(
     report.wall_time_s = wall.elapsed().as_secs_f64();
     report.sim_time_s = plant.sim_time_ns() as f64 * 1e-9;
     report.metrics = observer.metrics();
-    report.add_refusals("plant", inbox.refusals());
+    report.add_inputs("plant", &inbox.counts());
     drop((sub_t, sub_st));
     Ok(report)
 }
@@ -693,11 +725,11 @@ pub async fn run_in_process(
     tokio::time::sleep(Duration::from_millis(100)).await;
     let _ = stop_tx.send(true);
     for (name, t) in tasks {
-        if let (Ok(Ok(refused)), Ok(r)) = (
+        if let (Ok(Ok(counts)), Ok(r)) = (
             tokio::time::timeout(Duration::from_secs(2), t).await,
             &mut report,
         ) {
-            r.add_refusals(name, &refused);
+            r.add_inputs(name, &counts);
         }
     }
     let counts = match logger {
@@ -827,4 +859,42 @@ pub fn run_direct_observed(
         plant,
         planner,
     })
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn answer_to(sim_ms: u64, seq: u64) -> proto::JointTargets {
+        let mut legs: [proto::LegJointTarget; 4] = Default::default();
+        legs[0].position_rad[0] = sim_ms as f64;
+        proto::JointTargets {
+            header: proto::Header::new(proto::RobotId::new("r").unwrap(), seq, sim_ms * 1_000_000),
+            legs,
+        }
+    }
+
+    #[test]
+    fn a_lost_answer_costs_one_tick_and_the_next_answer_is_kept_for_its_own() {
+        let ms = |t: u64| t * 1_000_000;
+        let mut m = AnswerMatch::default();
+        // Waiting for tick 3's answer: an old one is ignored, the right one found.
+        assert_eq!(m.before_wait(ms(3)), Answer::NotYet);
+        assert_eq!(m.offer(answer_to(2, 1), ms(3)), Answer::NotYet);
+        assert_eq!(
+            m.offer(answer_to(3, 2), ms(3)),
+            Answer::Found(answer_to(3, 2).legs)
+        );
+        // Tick 4's answer was lost: tick 5's comes instead. Tick 4 is missed at once, and tick
+        // 5 finds its answer without waiting.
+        assert_eq!(m.before_wait(ms(4)), Answer::NotYet);
+        assert_eq!(m.offer(answer_to(5, 4), ms(4)), Answer::Lost);
+        assert_eq!(m.before_wait(ms(4)), Answer::Lost, "still lost");
+        assert_eq!(m.before_wait(ms(5)), Answer::Found(answer_to(5, 4).legs));
+        assert_eq!(m.before_wait(ms(6)), Answer::NotYet, "used once");
+        // A kept answer older than the tick waited for is dropped.
+        assert_eq!(m.offer(answer_to(8, 5), ms(7)), Answer::Lost);
+        assert_eq!(m.before_wait(ms(9)), Answer::NotYet);
+    }
 }

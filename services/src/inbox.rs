@@ -1,5 +1,6 @@
 //! What a receiver accepts: a frame of this protocol version, for its robot, of the kind its
-//! stream carries. Everything else is refused, counted by kind, and reported once per kind.
+//! stream carries, newer than the last one taken from that stream. Everything else is refused
+//! (counted by kind, reported once per kind) or dropped as a duplicate or stale (counted).
 //!
 //! A bad payload (corrupted bytes, another protocol version, a NaN or out-of-range field, a
 //! message for another robot, the wrong message on a key) must never panic a service or reach a
@@ -86,12 +87,50 @@ fn decode_error_kind(e: &proto::DecodeError) -> &'static str {
     }
 }
 
-/// One service's receiving side: decodes what arrives for `robot`, refuses the rest.
+/// What one receiver did with its input: refusals by kind, duplicates and stale messages
+/// dropped by sequence number.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct InboxCounts {
+    pub refused: Refusals,
+    pub duplicate: u64,
+    pub stale: u64,
+}
+
+impl InboxCounts {
+    /// Duplicates and stale messages.
+    pub fn dropped(&self) -> u64 {
+        self.duplicate + self.stale
+    }
+
+    /// Adds another receiver's counts.
+    pub fn merge(&mut self, other: &InboxCounts) {
+        self.refused.merge(&other.refused);
+        self.duplicate += other.duplicate;
+        self.stale += other.stale;
+    }
+}
+
+/// What became of one payload.
+// The large variant is the common one (every tick): boxing it would allocate per message.
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Debug, PartialEq)]
+pub enum Received {
+    /// A fresh message (or one after a gap): use it.
+    Fresh(proto::Message),
+    /// Not a valid message for this stream and robot.
+    Refused,
+    /// A duplicate or an older message than the last one taken.
+    Dropped,
+}
+
+/// One service's receiving side: decodes what arrives for `robot`, refuses the rest, and keeps
+/// one sequence filter per stream.
 #[derive(Clone, Debug)]
 pub struct Inbox {
     service: &'static str,
     robot: proto::RobotId,
     refusals: Refusals,
+    filters: BTreeMap<proto::Stream, proto::SeqFilter>,
     reports: Vec<String>,
     quiet: bool,
 }
@@ -103,6 +142,7 @@ impl Inbox {
             service,
             robot: robot.clone(),
             refusals: Refusals::default(),
+            filters: BTreeMap::new(),
             reports: Vec::new(),
             quiet: false,
         }
@@ -148,9 +188,49 @@ impl Inbox {
         None
     }
 
+    /// [`Inbox::accept`], then the stream's sequence filter: a duplicate or stale message is
+    /// dropped and counted.
+    pub fn receive(&mut self, stream: proto::Stream, bytes: &[u8]) -> Received {
+        let Some(m) = self.accept(stream, bytes) else {
+            return Received::Refused;
+        };
+        if self
+            .filters
+            .entry(stream)
+            .or_default()
+            .accept(m.header())
+            .is_accepted()
+        {
+            Received::Fresh(m)
+        } else {
+            Received::Dropped
+        }
+    }
+
+    /// The fresh message in `bytes`, or `None` ([`Inbox::receive`]).
+    pub fn fresh(&mut self, stream: proto::Stream, bytes: &[u8]) -> Option<proto::Message> {
+        match self.receive(stream, bytes) {
+            Received::Fresh(m) => Some(m),
+            _ => None,
+        }
+    }
+
     /// What was refused so far.
     pub fn refusals(&self) -> &Refusals {
         &self.refusals
+    }
+
+    /// Refusals and drops so far, over every stream.
+    pub fn counts(&self) -> InboxCounts {
+        let mut c = InboxCounts {
+            refused: self.refusals.clone(),
+            ..Default::default()
+        };
+        for f in self.filters.values() {
+            c.duplicate += f.counts().duplicate;
+            c.stale += f.counts().stale;
+        }
+        c
     }
 
     /// The reports made so far (one per kind of refusal).
@@ -225,6 +305,30 @@ mod tests {
         // The good one still passes after all that.
         let next = proto::encode(&targets("hwlv1", 4));
         assert!(inbox.accept(s, &next).is_some());
+    }
+
+    #[test]
+    fn duplicates_and_stale_messages_are_dropped_per_stream_and_counted() {
+        let mut inbox = Inbox::quiet("plant", &robot("hwlv1"));
+        let s = proto::Stream::JointTargets;
+        let at = |seq| proto::encode(&targets("hwlv1", seq));
+        assert!(matches!(inbox.receive(s, &at(5)), Received::Fresh(_)));
+        assert_eq!(inbox.receive(s, &at(5)), Received::Dropped);
+        assert_eq!(inbox.receive(s, &at(3)), Received::Dropped);
+        assert!(inbox.fresh(s, &at(7)).is_some(), "a gap is taken");
+        assert_eq!(inbox.receive(s, b"junk"), Received::Refused);
+        // Another stream has its own numbering.
+        let status = proto::Message::LegCommands(proto::LegCommands {
+            header: proto::Header::new(robot("hwlv1"), 1, 0),
+            legs: Default::default(),
+            source_seq: 0,
+        });
+        assert!(inbox
+            .fresh(proto::Stream::LegCommands, &proto::encode(&status))
+            .is_some());
+        let c = inbox.counts();
+        assert_eq!((c.duplicate, c.stale, c.dropped()), (1, 1, 2));
+        assert_eq!(c.refused.total(), 1);
     }
 
     #[test]

@@ -107,7 +107,6 @@ pub fn open_recorder(
 pub struct Logger {
     robot: proto::RobotId,
     inbox: crate::inbox::Inbox,
-    filters: [proto::SeqFilter; 6],
     counts: LoggerCounts,
     recorder: Option<Recorder>,
     /// The first write error; recording stops there, counting goes on.
@@ -121,7 +120,6 @@ impl Logger {
         Logger {
             inbox: crate::inbox::Inbox::new("logger", &robot),
             robot,
-            filters: Default::default(),
             counts: LoggerCounts::default(),
             recorder,
             error: None,
@@ -142,21 +140,23 @@ impl Logger {
     /// One payload received on `key`. Keys of the robot that are no stream of the protocol
     /// (liveliness tokens, say) are ignored.
     pub fn on_payload(&mut self, key: &str, bytes: &[u8]) {
-        let Some(i) = proto::Stream::ALL
+        let Some(&stream) = proto::Stream::ALL
             .iter()
-            .position(|s| key.ends_with(s.suffix()))
+            .find(|s| key.ends_with(s.suffix()))
         else {
             return;
         };
-        let stream = proto::Stream::ALL[i];
-        let Some(msg) = self.inbox.accept(stream, bytes) else {
-            self.counts.refused += 1;
-            return;
+        let msg = match self.inbox.receive(stream, bytes) {
+            crate::inbox::Received::Fresh(m) => m,
+            crate::inbox::Received::Refused => {
+                self.counts.refused += 1;
+                return;
+            }
+            crate::inbox::Received::Dropped => {
+                self.counts.dropped += 1;
+                return;
+            }
         };
-        if !self.filters[i].accept(msg.header()).is_accepted() {
-            self.counts.dropped += 1;
-            return;
-        }
         *self
             .counts
             .received

@@ -92,7 +92,12 @@ fn five_processes_run_the_gait_of_the_direct_loop() {
     assert_eq!(plant.status.code(), Some(1), "{plant:?}");
     let report: serde_json::Value = serde_json::from_slice(&plant.stdout).unwrap();
     assert_eq!(report["ticks"], 6000, "{report}");
-    assert_eq!(report["missed_ticks"], 0, "{report}");
+    assert_eq!(
+        report["missed_ticks"],
+        0,
+        "{report}\n{}",
+        String::from_utf8_lossy(&plant.stderr)
+    );
 
     // The same cores in one loop, on the same terrain.
     let c = Config::default();
@@ -272,7 +277,12 @@ async fn bad_payloads_on_every_key_are_refused_counted_and_change_nothing() {
     assert_eq!(plant.status.code(), Some(1), "{plant:?}");
     let report: serde_json::Value = serde_json::from_slice(&plant.stdout).unwrap();
     assert_eq!(report["ticks"], 6000, "{report}");
-    assert_eq!(report["missed_ticks"], 0, "{report}");
+    assert_eq!(
+        report["missed_ticks"],
+        0,
+        "{report}\n{}",
+        String::from_utf8_lossy(&plant.stderr)
+    );
 
     // Nothing changed: the phases of the direct loop, at the same ticks.
     let c = Config::default();
@@ -308,7 +318,7 @@ async fn bad_payloads_on_every_key_are_refused_counted_and_change_nothing() {
         "another robot",
         "wrong message for the key",
     ];
-    let plant_refused = &report["refused_inputs"]["plant"];
+    let plant_refused = &report["inputs"]["plant"]["refused"];
     for k in kinds {
         assert!(plant_refused[k].as_u64().unwrap_or(0) > 0, "{k}: {report}");
     }
@@ -340,4 +350,190 @@ async fn bad_payloads_on_every_key_are_refused_counted_and_change_nothing() {
         );
     }
     eprintln!("bad payloads: {sent} injected; the plant refused {plant_refused}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn duplicated_and_reordered_messages_execute_once_in_order() {
+    use std::collections::{BTreeMap, VecDeque};
+    let eps: Vec<String> = (0..5)
+        .map(|_| format!("tcp/127.0.0.1:{}", free_port()))
+        .collect();
+    let args = |k: usize, name: &str| -> Vec<String> {
+        let mut a = vec![
+            name.to_string(),
+            "--json".into(),
+            "--listen".into(),
+            eps[k].clone(),
+        ];
+        for e in &eps[..k] {
+            a.push("--connect".into());
+            a.push(e.clone());
+        }
+        a
+    };
+    let mut others: Vec<Guard> = ["sensing", "planner", "leg-control"]
+        .into_iter()
+        .enumerate()
+        .map(|(i, s)| service(&args(i + 1, s)))
+        .collect();
+    // The injector: a peer linked to every service. On every fifth message of each key it
+    // sends two copies of the message six before it and one of the message nine before it
+    // (repeated and out of order).
+    let zc = hwlv_services::net::peer_config(&[eps[4].clone()], &eps[..4]).unwrap();
+    let session = zenoh::open(zc).await.unwrap();
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<(String, Vec<u8>)>();
+    let sub = session
+        .declare_subscriber("hwlv/hwlv1/**")
+        .callback(move |s| {
+            let _ = tx.send((
+                s.key_expr().as_str().to_string(),
+                s.payload().to_bytes().into_owned(),
+            ));
+        })
+        .await
+        .unwrap();
+    let (stop_tx, mut stop_rx) = tokio::sync::watch::channel(false);
+    let injector = {
+        let session = session.clone();
+        tokio::spawn(async move {
+            let mut last_seq: BTreeMap<String, u64> = BTreeMap::new();
+            let mut recent: BTreeMap<String, VecDeque<Vec<u8>>> = BTreeMap::new();
+            let mut injected: BTreeMap<String, u64> = BTreeMap::new();
+            loop {
+                let (key, bytes) = tokio::select! {
+                    _ = stop_rx.changed() => return injected,
+                    Some(m) = rx.recv() => m,
+                };
+                let Ok((_, h)) = hwlv_protocol::peek_header(&bytes) else {
+                    continue;
+                };
+                // Only the first sight of each message (our own copies come back too).
+                if last_seq.get(&key).is_some_and(|s| h.seq <= *s) {
+                    continue;
+                }
+                last_seq.insert(key.clone(), h.seq);
+                let ring = recent.entry(key.clone()).or_default();
+                ring.push_back(bytes.clone());
+                if ring.len() > 10 {
+                    ring.pop_front();
+                }
+                if h.seq % 5 != 0 {
+                    continue;
+                }
+                // Copies of messages well behind the newest: lockstep keeps no more than a
+                // few ticks in flight, so these cannot overtake one that is still on its way
+                // (a copy that did would make the receiver drop the overtaken one as stale: a
+                // lost message, and the plant would miss a tick).
+                let mut copies = Vec::new();
+                if ring.len() == 10 {
+                    copies = vec![ring[3].clone(), ring[3].clone(), ring[0].clone()];
+                }
+                *injected.entry(key.clone()).or_default() += copies.len() as u64;
+                for c in copies {
+                    session.put(key.as_str(), c).await.unwrap();
+                }
+            }
+        })
+    };
+    let plant_ep = eps[0].clone();
+    let plant = tokio::task::spawn_blocking(move || {
+        Command::new(env!("CARGO_BIN_EXE_hwlv"))
+            .args([
+                "service",
+                "plant",
+                "--listen",
+                &plant_ep,
+                "--step-height",
+                "0.08",
+                "--seconds",
+                "6",
+                "--json",
+            ])
+            .output()
+    })
+    .await
+    .unwrap()
+    .unwrap();
+    // Let the last copies arrive, then stop injecting.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let _ = stop_tx.send(true);
+    let injected = injector.await.unwrap();
+    drop(sub);
+    session.close().await.unwrap();
+    assert_eq!(plant.status.code(), Some(1), "{plant:?}");
+    let report: serde_json::Value = serde_json::from_slice(&plant.stdout).unwrap();
+    assert_eq!(report["ticks"], 6000, "{report}");
+    assert_eq!(
+        report["missed_ticks"],
+        0,
+        "{report}\n{}",
+        String::from_utf8_lossy(&plant.stderr)
+    );
+
+    // Nothing ran twice or out of order: the phases of the direct loop, at the same ticks.
+    let c = Config::default();
+    let model = RobotModel::from_config(&c);
+    let front = model.nominal_ankles()[0].x + model.wheel_radius_m;
+    let terrain = Terrain::with_step(c.terrain.ground_size_m, front + 0.3, 0.08, 2.0);
+    let direct = run_direct(&c, &terrain, 6.0, 0.0).unwrap().report;
+    let ms = |t: f64| (t * 1e3).round() as u64;
+    let expected: Vec<(u64, String)> = direct
+        .phases
+        .iter()
+        .map(|p| (ms(p.t_s), p.phase.to_string()))
+        .collect();
+    let got: Vec<(u64, String)> = report["phases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            (
+                ms(p["t_s"].as_f64().unwrap()),
+                p["phase"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    assert_eq!(got, expected, "same phases at the same ticks");
+
+    // Every copy was dropped by the service it reached, as a duplicate or as stale.
+    let on = |suffixes: &[&str]| -> u64 {
+        suffixes
+            .iter()
+            .map(|s| {
+                injected
+                    .get(&format!("hwlv/hwlv1/{s}"))
+                    .copied()
+                    .unwrap_or(0)
+            })
+            .sum()
+    };
+    let dropped =
+        |v: &serde_json::Value| v["duplicate"].as_u64().unwrap() + v["stale"].as_u64().unwrap();
+    // The plant ends first: the copies sent after its last tick never reach it.
+    let plant_in = &report["inputs"]["plant"];
+    let to_plant = on(&["control/joint_targets", "planner/status"]);
+    assert!(
+        dropped(plant_in) <= to_plant && dropped(plant_in) + 20 >= to_plant,
+        "plant: {plant_in}; injected {injected:?}"
+    );
+    for (g, (name, keys)) in others.iter_mut().zip([
+        ("sensing", vec!["plant/sensors"]),
+        ("planner", vec!["sensing/state"]),
+        ("leg-control", vec!["sensing/state", "planner/leg_commands"]),
+    ]) {
+        let pid = g.0.id().to_string();
+        Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+        let out = std::mem::replace(&mut g.0, Command::new("true").spawn().unwrap())
+            .wait_with_output()
+            .unwrap();
+        assert!(out.status.success(), "{name}: {out:?}");
+        let counts: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(
+            dropped(&counts),
+            on(&keys),
+            "{name}: {counts}; injected {injected:?}"
+        );
+        assert_eq!(counts["refused"], serde_json::json!({}), "{name}: {counts}");
+    }
+    eprintln!("duplicates and reordering: injected {injected:?}; the plant dropped {plant_in}");
 }

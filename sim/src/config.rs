@@ -632,7 +632,10 @@ impl Validator<'_> {
             self.positive(key, v)?;
         }
         for (key, v) in [
-            ("servo.abduction_kd_nm_s_per_rad", sv.abduction_kd_nm_s_per_rad),
+            (
+                "servo.abduction_kd_nm_s_per_rad",
+                sv.abduction_kd_nm_s_per_rad,
+            ),
             ("servo.hip_kd_nm_s_per_rad", sv.hip_kd_nm_s_per_rad),
             ("servo.knee_kd_nm_s_per_rad", sv.knee_kd_nm_s_per_rad),
             ("servo.wheel_kd_nm_s_per_rad", sv.wheel_kd_nm_s_per_rad),

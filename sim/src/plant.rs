@@ -644,8 +644,7 @@ impl Plant {
                     JointAxis::AngX,
                     target as f32,
                     servo.velocity_rad_s[0] as f32,
-                    (sv.abduction_kp_nm_per_rad
-                        * half_angle_secant(target, q[0] - leg.q_build[0]))
+                    (sv.abduction_kp_nm_per_rad * half_angle_secant(target, q[0] - leg.q_build[0]))
                         as f32,
                     sv.abduction_kd_nm_s_per_rad as f32,
                 );

@@ -257,10 +257,10 @@ pub fn print_report(
                 "ticks": report.ticks,
                 "missed_ticks": report.missed_ticks,
                 "interrupted": report.interrupted,
-                "refused_inputs": report
-                    .refused
+                "inputs": report
+                    .inputs
                     .iter()
-                    .map(|(k, r)| (k.to_string(), json!(r.by_kind().into_iter().collect::<std::collections::BTreeMap<_, _>>())))
+                    .map(|(k, c)| (k.to_string(), inputs_json(c)))
                     .collect::<serde_json::Map<_, _>>(),
                 "logger": logged.map(|l| json!({"received": l.received, "refused": l.refused, "dropped": l.dropped})),
                 "recording": recording.map(|p| p.display().to_string()),
@@ -284,8 +284,16 @@ pub fn print_report(
             report.sim_time_s / report.wall_time_s.max(1e-9),
             report.missed_ticks
         )?;
-        for (service, r) in &report.refused {
-            writeln!(out, "{service} refused inputs: {}.", r.summary())?;
+        for (service, c) in &report.inputs {
+            if c.refused.total() + c.dropped() > 0 {
+                writeln!(
+                    out,
+                    "{service} refused inputs: {}; dropped {} duplicates and {} stale.",
+                    c.refused.summary(),
+                    c.duplicate,
+                    c.stale
+                )?;
+            }
         }
         if let Some(l) = logged {
             let streams: Vec<String> = l.received.iter().map(|(k, n)| format!("{k} {n}")).collect();
@@ -317,4 +325,15 @@ pub fn print_report(
         None => Ok(()),
         Some(r) => Err(anyhow::anyhow!("the climb did not succeed: {r}").into()),
     }
+}
+
+/// What one service's inbox refused (by kind) and dropped, for `--json`.
+pub fn inputs_json(c: &crate::inbox::InboxCounts) -> serde_json::Value {
+    let refused: serde_json::Map<String, serde_json::Value> = c
+        .refused
+        .by_kind()
+        .into_iter()
+        .map(|(k, n)| (k.to_string(), json!(n)))
+        .collect();
+    json!({"refused": refused, "duplicate": c.duplicate, "stale": c.stale})
 }

@@ -205,9 +205,17 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
                 };
                 shutdown_signal().await?;
                 let _ = stop_tx.send(true);
-                if let Ok(refused) = task.await {
-                    if refused.total() > 0 {
-                        writeln!(out, "refused inputs: {}", refused.summary())?;
+                if let Ok(c) = task.await {
+                    if args.json {
+                        writeln!(out, "{}", super::climb::inputs_json(&c))?;
+                    } else {
+                        writeln!(
+                            out,
+                            "refused inputs: {}; dropped {} duplicates and {} stale",
+                            c.refused.summary(),
+                            c.duplicate,
+                            c.stale
+                        )?;
                     }
                 }
                 Ok(())
