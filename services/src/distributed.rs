@@ -18,6 +18,7 @@ use tokio::sync::{mpsc, watch};
 use hwlv_protocol as proto;
 use hwlv_sim::{Config, Plant, Terrain};
 
+use crate::faults::{FaultCount, Faults};
 use crate::inbox::{Inbox, InboxCounts};
 use crate::leg_control::{CommandPairing, LegControl, StateClock};
 use crate::logger::{Logger, LoggerCounts};
@@ -54,6 +55,8 @@ pub struct RunReport {
     /// What each service's [`Inbox`] refused (not a frame of this version, another robot, a
     /// NaN field, the wrong message on a key) and dropped (duplicates, stale), by service name.
     pub inputs: std::collections::BTreeMap<&'static str, InboxCounts>,
+    /// What the fault layer did to each stream it touched (in-process runs with `--faults`).
+    pub faults: Vec<(proto::Stream, FaultCount)>,
 }
 
 impl RunReport {
@@ -69,6 +72,7 @@ impl RunReport {
             metrics: ClimbMetrics::default(),
             interrupted: false,
             inputs: Default::default(),
+            faults: Vec::new(),
         }
     }
 
@@ -144,21 +148,37 @@ async fn subscribe(
     Ok((sub, rx))
 }
 
+/// The fault layer of a run: `None` sends every message as it is.
+pub type FaultLayer = Option<std::sync::Arc<Faults>>;
+
+/// A publisher of one stream, through the fault layer when there is one.
+struct Outlet {
+    publisher: zenoh::pubsub::Publisher<'static>,
+    stream: proto::Stream,
+    faults: FaultLayer,
+}
+
 async fn publisher(
     session: &zenoh::Session,
-    key: String,
-) -> anyhow::Result<zenoh::pubsub::Publisher<'static>> {
+    robot: &proto::RobotId,
+    stream: proto::Stream,
+    faults: &FaultLayer,
+) -> anyhow::Result<Outlet> {
+    let key = stream.key(robot);
     // The control loop waits on every message of the loop: send at once rather than batch.
-    let express = ![proto::Stream::PlantTruth, proto::Stream::PlannerStatus]
-        .iter()
-        .any(|s| key.ends_with(s.suffix()));
-    session
+    let express = ![proto::Stream::PlantTruth, proto::Stream::PlannerStatus].contains(&stream);
+    let publisher = session
         .declare_publisher(key.clone())
         .congestion_control(zenoh::qos::CongestionControl::Block)
         // Truth and status feed only the logger: zenoh may batch them.
         .express(express)
         .await
-        .map_err(|e| anyhow!("publishing on {key}: {e}"))
+        .map_err(|e| anyhow!("publishing on {key}: {e}"))?;
+    Ok(Outlet {
+        publisher,
+        stream,
+        faults: faults.clone().filter(|f| f.touches(stream)),
+    })
 }
 
 /// Waits (at most 10 s) until some subscriber matches `p`, so that nothing published at the start
@@ -183,34 +203,43 @@ async fn wait_matched_for(p: &zenoh::pubsub::Publisher<'_>, bound: Duration) -> 
 /// that the recording has every tick; it starts without one after that.
 pub const RECORDER_WAIT: Duration = Duration::from_secs(3);
 
-async fn put(p: &zenoh::pubsub::Publisher<'_>, msg: &proto::Message) -> anyhow::Result<()> {
-    p.put(proto::encode(msg))
-        .await
-        .map_err(|e| anyhow!("put: {e}"))
+async fn put(o: &Outlet, msg: &proto::Message) -> anyhow::Result<()> {
+    let bytes = proto::encode(msg);
+    let payloads = match &o.faults {
+        None => vec![bytes],
+        Some(f) => f.apply(o.stream, msg.header().seq, msg.header().sim_time_ns, bytes),
+    };
+    for b in payloads {
+        o.publisher.put(b).await.map_err(|e| anyhow!("put: {e}"))?;
+    }
+    Ok(())
 }
 
 /// A service that answers each fresh message on `input` (for this robot, in sequence) with the
 /// messages `handle` returns, each sent on the output at its index. The task returns what its
 /// [`Inbox`] refused and dropped.
+// What it answers, for which robot, through which faults: each a plain value of the call.
+#[allow(clippy::too_many_arguments)]
 async fn spawn_responder(
     session: &zenoh::Session,
     service: &'static str,
     input: proto::Stream,
-    outputs: Vec<String>,
+    outputs: Vec<proto::Stream>,
     robot: proto::RobotId,
+    faults: &FaultLayer,
     mut stop: watch::Receiver<bool>,
     mut handle: impl FnMut(proto::Message) -> Vec<(usize, proto::Message)> + Send + 'static,
 ) -> anyhow::Result<tokio::task::JoinHandle<InboxCounts>> {
     let (sub, mut rx) = subscribe(session, input.key(&robot)).await?;
     let mut inbox = Inbox::new(service, &robot);
     let mut outs = Vec::with_capacity(outputs.len());
-    for key in outputs {
-        outs.push(publisher(session, key).await?);
+    for stream in outputs {
+        outs.push(publisher(session, &robot, stream, faults).await?);
     }
     Ok(tokio::spawn(async move {
         let _sub = sub;
         for out in &outs {
-            wait_matched(out).await;
+            wait_matched(&out.publisher).await;
         }
         loop {
             tokio::select! {
@@ -233,6 +262,7 @@ pub async fn start_sensing(
     session: &zenoh::Session,
     config: &Config,
     robot: &proto::RobotId,
+    faults: &FaultLayer,
     stop: watch::Receiver<bool>,
 ) -> anyhow::Result<tokio::task::JoinHandle<InboxCounts>> {
     let mut core = Sensing::new(config);
@@ -240,8 +270,9 @@ pub async fn start_sensing(
         session,
         "sensing",
         proto::Stream::PlantSensors,
-        vec![proto::Stream::SensingState.key(robot)],
+        vec![proto::Stream::SensingState],
         robot.clone(),
+        faults,
         stop,
         move |m| match m {
             proto::Message::SensorReadings(r) => {
@@ -262,6 +293,7 @@ pub async fn start_planner(
     session: &zenoh::Session,
     config: &Config,
     robot: &proto::RobotId,
+    faults: &FaultLayer,
     stop: watch::Receiver<bool>,
 ) -> anyhow::Result<tokio::task::JoinHandle<InboxCounts>> {
     let mut core = GaitPlanner::new(config)?;
@@ -270,11 +302,9 @@ pub async fn start_planner(
         session,
         "planner",
         proto::Stream::SensingState,
-        vec![
-            proto::Stream::LegCommands.key(robot),
-            proto::Stream::PlannerStatus.key(robot),
-        ],
+        vec![proto::Stream::LegCommands, proto::Stream::PlannerStatus],
         robot.clone(),
+        faults,
         stop,
         move |m| match m {
             proto::Message::SensingState(s) => {
@@ -303,18 +333,19 @@ pub async fn start_leg_control(
     session: &zenoh::Session,
     config: &Config,
     robot: &proto::RobotId,
+    faults: &FaultLayer,
     mut stop: watch::Receiver<bool>,
 ) -> anyhow::Result<tokio::task::JoinHandle<InboxCounts>> {
     let (sub_s, mut rx_s) = subscribe(session, proto::Stream::SensingState.key(robot)).await?;
     let (sub_c, mut rx_c) = subscribe(session, proto::Stream::LegCommands.key(robot)).await?;
-    let out = publisher(session, proto::Stream::JointTargets.key(robot)).await?;
+    let out = publisher(session, robot, proto::Stream::JointTargets, faults).await?;
     let mut core = LegControl::new(config);
     let mut inbox = Inbox::new("leg-control", robot);
     let tick_s = config.sim.time_step_s;
     let mut clock = StateClock::default();
     Ok(tokio::spawn(async move {
         let (_a, _b) = (sub_s, sub_c);
-        wait_matched(&out).await;
+        wait_matched(&out.publisher).await;
         let mut pairing = CommandPairing::default();
         loop {
             tokio::select! {
@@ -538,13 +569,14 @@ pub async fn run_plant(
     seconds: f64,
     clock: Clock,
     interrupt: &Interrupt,
+    faults: &FaultLayer,
 ) -> anyhow::Result<RunReport> {
     let robot = proto::RobotId::new(config.robot.id.clone())?;
     let key = |s: proto::Stream| s.key(&robot);
     let (sub_t, mut rx_t) = subscribe(session, key(proto::Stream::JointTargets)).await?;
     let (sub_st, mut rx_st) = subscribe(session, key(proto::Stream::PlannerStatus)).await?;
-    let sensors_out = publisher(session, key(proto::Stream::PlantSensors)).await?;
-    let truth_out = publisher(session, key(proto::Stream::PlantTruth)).await?;
+    let sensors_out = publisher(session, &robot, proto::Stream::PlantSensors, faults).await?;
+    let truth_out = publisher(session, &robot, proto::Stream::PlantTruth, faults).await?;
     let mut plant = Plant::new(config, terrain)?;
     let mut inbox = Inbox::new("plant", &robot);
     let mut answers = AnswerMatch::default();
@@ -552,7 +584,7 @@ pub async fn run_plant(
     let mut observer = ClimbObserver::new(plant.model().total_weight_n());
     let mut lifted = None;
     let mut readings = plant.sensors();
-    wait_matched_for(&truth_out, RECORDER_WAIT).await;
+    wait_matched_for(&truth_out.publisher, RECORDER_WAIT).await;
     // Start-up: until the chain answers the first reading (subscriptions propagate, the other
     // services may start later), republish it, each time with the next sequence number (a
     // receiver drops a repeated one as a duplicate, and a lost first answer would never come).
@@ -690,6 +722,7 @@ pub async fn run_in_process(
     clock: Clock,
     logger: Option<Logger>,
     interrupt: &Interrupt,
+    faults: &FaultLayer,
 ) -> anyhow::Result<(RunReport, LoggerCounts)> {
     let robot = proto::RobotId::new(config.robot.id.clone())?;
     let n = if logger.is_some() { 5 } else { 4 };
@@ -709,18 +742,18 @@ pub async fn run_in_process(
     let tasks = [
         (
             "sensing",
-            start_sensing(&sensing_s, config, &robot, stop_rx.clone()).await?,
+            start_sensing(&sensing_s, config, &robot, faults, stop_rx.clone()).await?,
         ),
         (
             "planner",
-            start_planner(&planner_s, config, &robot, stop_rx.clone()).await?,
+            start_planner(&planner_s, config, &robot, faults, stop_rx.clone()).await?,
         ),
         (
             "leg-control",
-            start_leg_control(&control_s, config, &robot, stop_rx.clone()).await?,
+            start_leg_control(&control_s, config, &robot, faults, stop_rx.clone()).await?,
         ),
     ];
-    let mut report = run_plant(&plant_s, config, terrain, seconds, clock, interrupt).await;
+    let mut report = run_plant(&plant_s, config, terrain, seconds, clock, interrupt, faults).await;
     // Let the last messages reach the logger, then stop everything.
     tokio::time::sleep(Duration::from_millis(100)).await;
     let _ = stop_tx.send(true);
@@ -731,6 +764,13 @@ pub async fn run_in_process(
         ) {
             r.add_inputs(name, &counts);
         }
+    }
+    if let (Some(f), Ok(r)) = (faults, &mut report) {
+        r.faults = proto::Stream::ALL
+            .iter()
+            .filter(|s| f.touches(**s))
+            .map(|s| (*s, f.count(*s)))
+            .collect();
     }
     let counts = match logger {
         Some(task) => tokio::time::timeout(Duration::from_secs(30), task)

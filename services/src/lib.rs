@@ -7,6 +7,7 @@ pub mod bench;
 pub mod cli;
 pub mod conic;
 pub mod distributed;
+pub mod faults;
 pub mod inbox;
 pub mod leg_control;
 pub mod logger;

@@ -249,6 +249,30 @@ fn climb_on_flat_ground_drives_on_reports_no_step_and_records_every_tick() {
     let o = hwlv(&["climb", "--step-height=-1"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("--step-height"), "{}", stderr(&o));
+
+    // A fault file with a typo, a missing one, and faults on a run without messages.
+    let bad = scratch(
+        "faults.toml",
+        "seed = 1\n[[rule]]\nstream = \"control/joint_targets\"\ndrop = 20\n",
+    );
+    let o = hwlv(&["climb", "--faults", bad.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("faults.toml: rule 1") && stderr(&o).contains("drop = 20"),
+        "{}",
+        stderr(&o)
+    );
+    let o = hwlv(&["climb", "--faults", "/nonexistent/faults.toml"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("/nonexistent/faults.toml"),
+        "{}",
+        stderr(&o)
+    );
+    let good = scratch("good.toml", "seed = 1\n");
+    let o = hwlv(&["climb", "--direct", "--faults", good.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--direct"), "{}", stderr(&o));
 }
 
 /// Starts a climb recording to `rrd` and waits until about 2 MB are written.

@@ -34,6 +34,7 @@ async fn distributed_lockstep_matches_the_direct_loop() {
             },
             Some(Logger::new(robot.clone(), Some(recorder))),
             &Interrupt::new(),
+            &None,
         ),
     )
     .await
@@ -104,6 +105,7 @@ async fn a_short_realtime_run_keeps_wall_clock_pace() {
             Clock::Realtime,
             Some(Logger::new(RobotId::new(c.robot.id.clone()).unwrap(), None)),
             &Interrupt::new(),
+            &None,
         ),
     )
     .await
@@ -148,10 +150,10 @@ async fn a_planner_that_starts_late_costs_no_tick() {
     let mut next = || sessions.next().unwrap();
     let (plant_s, sensing_s, planner_s, control_s) = (next(), next(), next(), next());
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-    let sensing = start_sensing(&sensing_s, &c, &robot, stop_rx.clone())
+    let sensing = start_sensing(&sensing_s, &c, &robot, &None, stop_rx.clone())
         .await
         .unwrap();
-    let control = start_leg_control(&control_s, &c, &robot, stop_rx.clone())
+    let control = start_leg_control(&control_s, &c, &robot, &None, stop_rx.clone())
         .await
         .unwrap();
     let max_wait = Duration::from_millis(200);
@@ -165,6 +167,7 @@ async fn a_planner_that_starts_late_costs_no_tick() {
                 1.0,
                 Clock::Lockstep { max_wait },
                 &Interrupt::new(),
+                &None,
             )
             .await;
             (r, plant_s)
@@ -174,7 +177,7 @@ async fn a_planner_that_starts_late_costs_no_tick() {
     // than several of its bounds.
     tokio::time::sleep(hwlv_services::distributed::RECORDER_WAIT + Duration::from_millis(1500))
         .await;
-    let planner = start_planner(&planner_s, &c, &robot, stop_rx.clone())
+    let planner = start_planner(&planner_s, &c, &robot, &None, stop_rx.clone())
         .await
         .unwrap();
     let (report, plant_s) = tokio::time::timeout(Duration::from_secs(120), plant)
@@ -191,4 +194,50 @@ async fn a_planner_that_starts_late_costs_no_tick() {
     }
     assert_eq!(report.ticks, 1000);
     assert_eq!(report.missed_ticks, 0, "{report:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dropped_joint_targets_cost_one_missed_tick_each() {
+    // 5% of leg control's joint targets dropped by the seeded fault layer: each lost answer is
+    // one tick on the last targets (found at once when the next answer arrives, after the wait
+    // bound when that one is lost too), counted, and the run goes on.
+    let c = Config::default();
+    let terrain = Terrain::with_step(c.terrain.ground_size_m, 0.5, 0.08, 2.0);
+    let faults = hwlv_services::faults::Faults::from_toml(
+        "seed = 3\n[[rule]]\nstream = \"control/joint_targets\"\ndrop = 0.05\n",
+        "test",
+    )
+    .unwrap();
+    let faults = Some(std::sync::Arc::new(faults));
+    let (report, _) = tokio::time::timeout(
+        Duration::from_secs(120),
+        run_in_process(
+            &c,
+            &terrain,
+            2.0,
+            Clock::Lockstep {
+                max_wait: Duration::from_millis(50),
+            },
+            None,
+            &Interrupt::new(),
+            &faults,
+        ),
+    )
+    .await
+    .expect("the run finished in time")
+    .unwrap();
+    assert_eq!(report.ticks, 2000);
+    let (stream, count) = report.faults[0];
+    assert_eq!(stream, hwlv_protocol::Stream::JointTargets);
+    assert!((60..=140).contains(&count.dropped), "{count:?}");
+    // Answers dropped at start-up (before the first tick) are not ticks.
+    assert!(
+        report.missed_ticks <= count.dropped && report.missed_ticks + 3 >= count.dropped,
+        "{} missed ticks for {count:?}",
+        report.missed_ticks
+    );
+    eprintln!(
+        "5% joint targets dropped: {} of 2000 ticks missed, {count:?}, {:.2} s wall",
+        report.missed_ticks, report.wall_time_s
+    );
 }

@@ -11,7 +11,8 @@ use serde_json::json;
 use hwlv_sim::{Config, Terrain};
 
 use super::{bad_input, load_config, Cli, CliError};
-use crate::distributed::{run_direct, run_in_process, Clock, Interrupt, RunReport};
+use crate::distributed::{run_direct, run_in_process, Clock, FaultLayer, Interrupt, RunReport};
+use crate::faults::Faults;
 use crate::logger::{open_recorder, Logger, LoggerCounts};
 
 #[derive(Debug, Args)]
@@ -85,6 +86,11 @@ pub struct Scenario {
     /// `realtime` (the plant steps at wall-clock pace with the newest targets it has).
     #[arg(long, value_enum, default_value_t = ClockArg::Lockstep)]
     pub clock: ClockArg,
+    /// Inject faults between the services and zenoh (a TOML fault file: per stream drop,
+    /// duplicate and corrupt probabilities and outages in sim time, seeded; see
+    /// `services::faults`). Each process of a run applies the same file to what it sends.
+    #[arg(long, value_name = "FILE")]
+    pub faults: Option<std::path::PathBuf>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -105,6 +111,18 @@ impl ClockArg {
 }
 
 impl Scenario {
+    /// The fault layer of `--faults`, or none.
+    pub fn fault_layer(&self) -> Result<FaultLayer, CliError> {
+        self.faults
+            .as_ref()
+            .map(|p| {
+                Faults::from_file(p)
+                    .map(std::sync::Arc::new)
+                    .map_err(|e| bad_input(anyhow::anyhow!(e)))
+            })
+            .transpose()
+    }
+
     /// The step height this run uses (the configured terrain's first step by default).
     pub fn height(&self, config: &Config) -> f64 {
         self.step_height
@@ -161,7 +179,13 @@ pub fn run(cli: &Cli, args: &ClimbArgs, out: &mut dyn Write) -> Result<(), CliEr
     let config = load_config(cli)?;
     let sc = &args.scenario;
     let terrain = sc.terrain(&config)?;
+    let faults = sc.fault_layer()?;
     if args.direct {
+        if faults.is_some() {
+            return Err(bad_input(anyhow::anyhow!(
+                "--faults acts on the messages between the services; --direct sends none"
+            )));
+        }
         let report = run_direct(&config, &terrain, sc.seconds, 0.0)?.report;
         return print_report(
             out,
@@ -197,6 +221,7 @@ pub fn run(cli: &Cli, args: &ClimbArgs, out: &mut dyn Write) -> Result<(), CliEr
             sc.clock.clock(sc.max_wait_ms),
             logger,
             &interrupt,
+            &faults,
         )
         .await
     })?;
@@ -257,6 +282,11 @@ pub fn print_report(
                 "ticks": report.ticks,
                 "missed_ticks": report.missed_ticks,
                 "interrupted": report.interrupted,
+                "faults": report
+                    .faults
+                    .iter()
+                    .map(|(s, c)| (s.suffix().to_string(), json!({"dropped": c.dropped, "duplicated": c.duplicated, "corrupted": c.corrupted})))
+                    .collect::<serde_json::Map<_, _>>(),
                 "inputs": report
                     .inputs
                     .iter()
@@ -284,6 +314,16 @@ pub fn print_report(
             report.sim_time_s / report.wall_time_s.max(1e-9),
             report.missed_ticks
         )?;
+        for (stream, c) in &report.faults {
+            writeln!(
+                out,
+                "Faults on {}: {} dropped, {} duplicated, {} corrupted.",
+                stream.suffix(),
+                c.dropped,
+                c.duplicated,
+                c.corrupted
+            )?;
+        }
         for (service, c) in &report.inputs {
             if c.refused.total() + c.dropped() > 0 {
                 writeln!(

@@ -138,6 +138,7 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
         (Some(t), false) => Some(open_recorder(&config, &robot, t, &sinks).map_err(bad_input)?),
         _ => None,
     };
+    let faults = args.scenario.fault_layer()?;
     let rt = runtime()?;
     rt.block_on(async {
         let session = zenoh::open(zc)
@@ -157,6 +158,7 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
                     sc.seconds,
                     sc.clock.clock(sc.max_wait_ms),
                     &interrupt,
+                    &faults,
                 )
                 .await?;
                 print_report(
@@ -196,12 +198,12 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
             other => {
                 let task = match other {
                     ServiceName::Sensing => {
-                        start_sensing(&session, &config, &robot, stop_rx).await?
+                        start_sensing(&session, &config, &robot, &faults, stop_rx).await?
                     }
                     ServiceName::Planner => {
-                        start_planner(&session, &config, &robot, stop_rx).await?
+                        start_planner(&session, &config, &robot, &faults, stop_rx).await?
                     }
-                    _ => start_leg_control(&session, &config, &robot, stop_rx).await?,
+                    _ => start_leg_control(&session, &config, &robot, &faults, stop_rx).await?,
                 };
                 shutdown_signal().await?;
                 let _ = stop_tx.send(true);
