@@ -23,6 +23,16 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
+/// Runs `hwlv args`, which must fail as bad input (status 2) naming each of `needles`.
+fn refused(args: &[&str], needles: &[&str]) {
+    let o = hwlv(args);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+    for n in needles {
+        assert!(err.contains(n), "{args:?}: {n:?} not in {err}");
+    }
+}
+
 #[test]
 fn plan_prints_a_report_and_json() {
     let o = hwlv(&["plan", "--lift", "leg1"]);
@@ -255,24 +265,19 @@ fn climb_on_flat_ground_drives_on_reports_no_step_and_records_every_tick() {
         "faults.toml",
         "seed = 1\n[[rule]]\nstream = \"control/joint_targets\"\ndrop = 20\n",
     );
-    let o = hwlv(&["climb", "--faults", bad.to_str().unwrap()]);
-    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(
-        stderr(&o).contains("faults.toml: rule 1") && stderr(&o).contains("drop = 20"),
-        "{}",
-        stderr(&o)
+    refused(
+        &["climb", "--faults", bad.to_str().unwrap()],
+        &["faults.toml: rule 1", "drop = 20"],
     );
-    let o = hwlv(&["climb", "--faults", "/nonexistent/faults.toml"]);
-    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(
-        stderr(&o).contains("/nonexistent/faults.toml"),
-        "{}",
-        stderr(&o)
+    refused(
+        &["climb", "--faults", "/nonexistent/faults.toml"],
+        &["/nonexistent/faults.toml"],
     );
     let good = scratch("good.toml", "seed = 1\n");
-    let o = hwlv(&["climb", "--direct", "--faults", good.to_str().unwrap()]);
-    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(stderr(&o).contains("--direct"), "{}", stderr(&o));
+    refused(
+        &["climb", "--direct", "--faults", good.to_str().unwrap()],
+        &["--direct"],
+    );
 }
 
 /// Starts a climb recording to `rrd` and waits until about 2 MB are written.
@@ -338,12 +343,9 @@ fn a_recording_killed_with_sigkill_reads_back_to_its_last_chunk() {
 
 #[test]
 fn an_unwritable_recording_is_an_error_before_anything_starts() {
-    let o = hwlv(&["climb", "--out", "/nonexistent/dir/climb.rrd"]);
-    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(
-        stderr(&o).contains("/nonexistent/dir/climb.rrd"),
-        "{}",
-        stderr(&o)
+    refused(
+        &["climb", "--out", "/nonexistent/dir/climb.rrd"],
+        &["/nonexistent/dir/climb.rrd"],
     );
     let o = hwlv(&["service", "logger", "--out", "/nonexistent/dir/l.rrd"]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));

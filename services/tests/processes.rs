@@ -42,51 +42,21 @@ fn free_port() -> u16 {
 
 #[test]
 fn five_processes_run_the_gait_of_the_direct_loop() {
-    let eps: Vec<String> = (0..5)
-        .map(|_| format!("tcp/127.0.0.1:{}", free_port()))
-        .collect();
+    let eps = endpoints();
     let plant_ep = eps[0].clone();
     // Service k listens on eps[k] and connects to eps[..k] (the plant, eps[0], starts last).
-    let args = |k: usize, name: &str, json: bool| -> Vec<String> {
-        let mut a = vec![name.to_string(), "--listen".into(), eps[k].clone()];
-        for e in &eps[..k] {
-            a.push("--connect".into());
-            a.push(e.clone());
-        }
-        if json {
-            a.push("--json".into());
-        }
-        a
-    };
-    let others: Vec<Guard> = ["sensing", "planner", "leg-control"]
-        .into_iter()
-        .enumerate()
-        .map(|(i, s)| service(&args(i + 1, s, false)))
-        .collect();
+    let others = start_chain(&eps, false);
     let dir = std::env::temp_dir().join(format!("hwlv-processes-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let rrd = dir.join("five.rrd");
-    let mut logger_args = args(4, "logger", true);
+    let mut logger_args = service_args(&eps, 4, "logger", true);
     // The logger draws the plant's terrain: it takes the same scenario flags.
     logger_args.extend(["--step-height", "0.08", "--out"].map(String::from));
     logger_args.push(rrd.to_str().unwrap().to_string());
     let mut logger = service(&logger_args);
     let seconds = 6.0;
     let t0 = Instant::now();
-    let plant = Command::new(env!("CARGO_BIN_EXE_hwlv"))
-        .args([
-            "service",
-            "plant",
-            "--listen",
-            &plant_ep,
-            "--step-height",
-            "0.08",
-            "--seconds",
-            "6",
-            "--json",
-        ])
-        .output()
-        .unwrap();
+    let plant = plant_command(&plant_ep).output().unwrap();
     let wall = t0.elapsed();
     // Not a complete climb in 6 s: the plant reports the run and exits 1.
     assert_eq!(plant.status.code(), Some(1), "{plant:?}");
@@ -100,30 +70,7 @@ fn five_processes_run_the_gait_of_the_direct_loop() {
     );
 
     // The same cores in one loop, on the same terrain.
-    let c = Config::default();
-    let model = RobotModel::from_config(&c);
-    let front = model.nominal_ankles()[0].x + model.wheel_radius_m;
-    let terrain = Terrain::with_step(c.terrain.ground_size_m, front + 0.3, 0.08, 2.0);
-    let direct = run_direct(&c, &terrain, seconds, 0.0).unwrap().report;
-    let at_ticks = |t: f64| (t * 1e3).round() as u64;
-    let expected: Vec<(u64, String)> = direct
-        .phases
-        .iter()
-        .map(|p| (at_ticks(p.t_s), p.phase.to_string()))
-        .collect();
-    let got: Vec<(u64, String)> = report["phases"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|p| {
-            (
-                at_ticks(p["t_s"].as_f64().unwrap()),
-                p["phase"].as_str().unwrap().to_string(),
-            )
-        })
-        .collect();
-    assert!(expected.len() >= 3, "{expected:?}");
-    assert_eq!(got, expected, "same phases at the same ticks");
+    assert_direct_phases(&report);
 
     // SIGINT: the logger prints what it received.
     let pid = logger.0.id().to_string();
@@ -209,82 +156,78 @@ fn bad_payloads(stream: hwlv_protocol::Stream) -> Vec<Vec<u8>> {
     ]
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn bad_payloads_on_every_key_are_refused_counted_and_change_nothing() {
-    use hwlv_protocol::Stream;
-    let eps: Vec<String> = (0..5)
+/// Five loopback endpoints: the plant, sensing, planner and leg control listen on the first
+/// four, a test peer on the fifth.
+fn endpoints() -> Vec<String> {
+    (0..5)
         .map(|_| format!("tcp/127.0.0.1:{}", free_port()))
-        .collect();
-    let args = |k: usize, name: &str| -> Vec<String> {
-        let mut a = vec![name.to_string(), "--listen".into(), eps[k].clone()];
-        for e in &eps[..k] {
-            a.push("--connect".into());
-            a.push(e.clone());
-        }
-        a
-    };
-    let mut others: Vec<Guard> = ["sensing", "planner", "leg-control"]
+        .collect()
+}
+
+/// Sensing, planner and leg control as processes, each listening on its endpoint and linked to
+/// the ones before it.
+fn start_chain(eps: &[String], json: bool) -> Vec<Guard> {
+    ["sensing", "planner", "leg-control"]
         .into_iter()
         .enumerate()
-        .map(|(i, s)| service(&args(i + 1, s)))
-        .collect();
-    // The injector: a peer linked to every service, publishing bad payloads on each of the
-    // robot's keys every 10 ms while the plant runs.
+        .map(|(i, name)| service(&service_args(eps, i + 1, name, json)))
+        .collect()
+}
+
+/// `hwlv service` arguments for service `name`, listening on `eps[k]`, linked to `eps[..k]`.
+fn service_args(eps: &[String], k: usize, name: &str, json: bool) -> Vec<String> {
+    let mut a = vec![name.to_string(), "--listen".into(), eps[k].clone()];
+    for e in &eps[..k] {
+        a.push("--connect".into());
+        a.push(e.clone());
+    }
+    if json {
+        a.push("--json".into());
+    }
+    a
+}
+
+/// A test peer linked to every service.
+async fn test_peer(eps: &[String]) -> zenoh::Session {
     let zc = hwlv_services::net::peer_config(&[eps[4].clone()], &eps[..4]).unwrap();
-    let session = zenoh::open(zc).await.unwrap();
-    let robot = hwlv_protocol::RobotId::new("hwlv1".to_string()).unwrap();
-    let (stop_tx, mut stop_rx) = tokio::sync::watch::channel(false);
-    let injector = {
-        let session = session.clone();
-        tokio::spawn(async move {
-            let mut sent = 0u64;
-            loop {
-                for s in Stream::ALL {
-                    for p in bad_payloads(s) {
-                        session.put(s.key(&robot), p).await.unwrap();
-                        sent += 1;
-                    }
-                }
-                tokio::select! {
-                    _ = stop_rx.changed() => return sent,
-                    _ = tokio::time::sleep(Duration::from_millis(10)) => {}
-                }
-            }
-        })
-    };
-    let plant_ep = eps[0].clone();
-    let plant = tokio::task::spawn_blocking(move || {
-        Command::new(env!("CARGO_BIN_EXE_hwlv"))
-            .args([
-                "service",
-                "plant",
-                "--listen",
-                &plant_ep,
-                "--step-height",
-                "0.08",
-                "--seconds",
-                "6",
-                "--json",
-            ])
-            .output()
-    })
-    .await
-    .unwrap()
-    .unwrap();
-    let _ = stop_tx.send(true);
-    let sent = injector.await.unwrap();
-    session.close().await.unwrap();
+    zenoh::open(zc).await.unwrap()
+}
+
+/// `hwlv service plant`: 6 s of lockstep on a 0.08 m step, listening on `ep`, JSON report.
+fn plant_command(ep: &str) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_hwlv"));
+    c.args([
+        "service",
+        "plant",
+        "--listen",
+        ep,
+        "--step-height",
+        "0.08",
+        "--seconds",
+        "6",
+        "--json",
+    ]);
+    c
+}
+
+/// The plant as a process: 6 s of lockstep on a 0.08 m step; its JSON report and its stderr.
+async fn plant_process(ep: &str) -> (serde_json::Value, String) {
+    let ep = ep.to_string();
+    let plant = tokio::task::spawn_blocking(move || plant_command(&ep).output())
+        .await
+        .unwrap()
+        .unwrap();
+    // Not a complete climb in 6 s: the plant reports the run and exits 1.
     assert_eq!(plant.status.code(), Some(1), "{plant:?}");
     let report: serde_json::Value = serde_json::from_slice(&plant.stdout).unwrap();
+    let err = String::from_utf8_lossy(&plant.stderr).to_string();
     assert_eq!(report["ticks"], 6000, "{report}");
-    assert_eq!(
-        report["missed_ticks"],
-        0,
-        "{report}\n{}",
-        String::from_utf8_lossy(&plant.stderr)
-    );
+    assert_eq!(report["missed_ticks"], 0, "{report}\n{err}");
+    (report, err)
+}
 
-    // Nothing changed: the phases of the direct loop, at the same ticks.
+/// The plant's report has the phases of the direct loop of the same cores, at the same ticks.
+fn assert_direct_phases(report: &serde_json::Value) {
     let c = Config::default();
     let model = RobotModel::from_config(&c);
     let front = model.nominal_ankles()[0].x + model.wheel_radius_m;
@@ -307,7 +250,55 @@ async fn bad_payloads_on_every_key_are_refused_counted_and_change_nothing() {
             )
         })
         .collect();
+    assert!(expected.len() >= 3, "{expected:?}");
     assert_eq!(got, expected, "same phases at the same ticks");
+}
+
+/// SIGTERM to a service; its output once it has stopped (it must stop cleanly).
+fn stop(g: &mut Guard, name: &str) -> std::process::Output {
+    let pid = g.0.id().to_string();
+    Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+    let out = std::mem::replace(&mut g.0, Command::new("true").spawn().unwrap())
+        .wait_with_output()
+        .unwrap();
+    assert!(out.status.success(), "{name}: {out:?}");
+    out
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_payloads_on_every_key_are_refused_counted_and_change_nothing() {
+    use hwlv_protocol::Stream;
+    let eps = endpoints();
+    let mut others = start_chain(&eps, false);
+    // The injector publishes bad payloads on each of the robot's keys every 10 ms while the
+    // plant runs.
+    let session = test_peer(&eps).await;
+    let robot = hwlv_protocol::RobotId::new("hwlv1".to_string()).unwrap();
+    let (stop_tx, mut stop_rx) = tokio::sync::watch::channel(false);
+    let injector = {
+        let session = session.clone();
+        tokio::spawn(async move {
+            let mut sent = 0u64;
+            loop {
+                for s in Stream::ALL {
+                    for p in bad_payloads(s) {
+                        session.put(s.key(&robot), p).await.unwrap();
+                        sent += 1;
+                    }
+                }
+                tokio::select! {
+                    _ = stop_rx.changed() => return sent,
+                    _ = tokio::time::sleep(Duration::from_millis(10)) => {}
+                }
+            }
+        })
+    };
+    let (report, plant_err) = plant_process(&eps[0]).await;
+    let _ = stop_tx.send(true);
+    let sent = injector.await.unwrap();
+    session.close().await.unwrap();
+    // Nothing changed.
+    assert_direct_phases(&report);
 
     // The plant refused every kind on its two inputs (joint targets, planner status).
     let kinds = [
@@ -322,20 +313,14 @@ async fn bad_payloads_on_every_key_are_refused_counted_and_change_nothing() {
     for k in kinds {
         assert!(plant_refused[k].as_u64().unwrap_or(0) > 0, "{k}: {report}");
     }
-    let plant_err = String::from_utf8_lossy(&plant.stderr);
     assert_eq!(
         plant_err.matches("hwlv plant: refused a payload").count(),
         kinds.len(),
         "one report per kind: {plant_err}"
     );
-    // SIGTERM: each other service prints what it refused; it reported each kind once.
+    // Each other service prints what it refused when it stops, and reported each kind once.
     for (g, name) in others.iter_mut().zip(["sensing", "planner", "leg-control"]) {
-        let pid = g.0.id().to_string();
-        Command::new("kill").args(["-TERM", &pid]).status().unwrap();
-        let out = std::mem::replace(&mut g.0, Command::new("true").spawn().unwrap())
-            .wait_with_output()
-            .unwrap();
-        assert!(out.status.success(), "{name}: {out:?}");
+        let out = stop(g, name);
         let stdout = String::from_utf8_lossy(&out.stdout);
         let stderr = String::from_utf8_lossy(&out.stderr);
         for k in kinds {
@@ -355,32 +340,12 @@ async fn bad_payloads_on_every_key_are_refused_counted_and_change_nothing() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn duplicated_and_reordered_messages_execute_once_in_order() {
     use std::collections::{BTreeMap, VecDeque};
-    let eps: Vec<String> = (0..5)
-        .map(|_| format!("tcp/127.0.0.1:{}", free_port()))
-        .collect();
-    let args = |k: usize, name: &str| -> Vec<String> {
-        let mut a = vec![
-            name.to_string(),
-            "--json".into(),
-            "--listen".into(),
-            eps[k].clone(),
-        ];
-        for e in &eps[..k] {
-            a.push("--connect".into());
-            a.push(e.clone());
-        }
-        a
-    };
-    let mut others: Vec<Guard> = ["sensing", "planner", "leg-control"]
-        .into_iter()
-        .enumerate()
-        .map(|(i, s)| service(&args(i + 1, s)))
-        .collect();
-    // The injector: a peer linked to every service. On every fifth message of each key it
-    // sends two copies of the message six before it and one of the message nine before it
-    // (repeated and out of order).
-    let zc = hwlv_services::net::peer_config(&[eps[4].clone()], &eps[..4]).unwrap();
-    let session = zenoh::open(zc).await.unwrap();
+    let eps = endpoints();
+    let mut others = start_chain(&eps, true);
+    // The injector listens to every key. On every fifth message of each key it sends two
+    // copies of the message six before it and one of the message nine before it (repeated and
+    // out of order).
+    let session = test_peer(&eps).await;
     let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<(String, Vec<u8>)>();
     let sub = session
         .declare_subscriber("hwlv/hwlv1/**")
@@ -413,21 +378,18 @@ async fn duplicated_and_reordered_messages_execute_once_in_order() {
                 }
                 last_seq.insert(key.clone(), h.seq);
                 let ring = recent.entry(key.clone()).or_default();
-                ring.push_back(bytes.clone());
+                ring.push_back(bytes);
                 if ring.len() > 10 {
                     ring.pop_front();
-                }
-                if h.seq % 5 != 0 {
-                    continue;
                 }
                 // Copies of messages well behind the newest: lockstep keeps no more than a
                 // few ticks in flight, so these cannot overtake one that is still on its way
                 // (a copy that did would make the receiver drop the overtaken one as stale: a
                 // lost message, and the plant would miss a tick).
-                let mut copies = Vec::new();
-                if ring.len() == 10 {
-                    copies = vec![ring[3].clone(), ring[3].clone(), ring[0].clone()];
+                if h.seq % 5 != 0 || ring.len() < 10 {
+                    continue;
                 }
+                let copies = [ring[3].clone(), ring[3].clone(), ring[0].clone()];
                 *injected.entry(key.clone()).or_default() += copies.len() as u64;
                 for c in copies {
                     session.put(key.as_str(), c).await.unwrap();
@@ -435,65 +397,15 @@ async fn duplicated_and_reordered_messages_execute_once_in_order() {
             }
         })
     };
-    let plant_ep = eps[0].clone();
-    let plant = tokio::task::spawn_blocking(move || {
-        Command::new(env!("CARGO_BIN_EXE_hwlv"))
-            .args([
-                "service",
-                "plant",
-                "--listen",
-                &plant_ep,
-                "--step-height",
-                "0.08",
-                "--seconds",
-                "6",
-                "--json",
-            ])
-            .output()
-    })
-    .await
-    .unwrap()
-    .unwrap();
+    let (report, _) = plant_process(&eps[0]).await;
     // Let the last copies arrive, then stop injecting.
     tokio::time::sleep(Duration::from_millis(300)).await;
     let _ = stop_tx.send(true);
     let injected = injector.await.unwrap();
     drop(sub);
     session.close().await.unwrap();
-    assert_eq!(plant.status.code(), Some(1), "{plant:?}");
-    let report: serde_json::Value = serde_json::from_slice(&plant.stdout).unwrap();
-    assert_eq!(report["ticks"], 6000, "{report}");
-    assert_eq!(
-        report["missed_ticks"],
-        0,
-        "{report}\n{}",
-        String::from_utf8_lossy(&plant.stderr)
-    );
-
-    // Nothing ran twice or out of order: the phases of the direct loop, at the same ticks.
-    let c = Config::default();
-    let model = RobotModel::from_config(&c);
-    let front = model.nominal_ankles()[0].x + model.wheel_radius_m;
-    let terrain = Terrain::with_step(c.terrain.ground_size_m, front + 0.3, 0.08, 2.0);
-    let direct = run_direct(&c, &terrain, 6.0, 0.0).unwrap().report;
-    let ms = |t: f64| (t * 1e3).round() as u64;
-    let expected: Vec<(u64, String)> = direct
-        .phases
-        .iter()
-        .map(|p| (ms(p.t_s), p.phase.to_string()))
-        .collect();
-    let got: Vec<(u64, String)> = report["phases"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|p| {
-            (
-                ms(p["t_s"].as_f64().unwrap()),
-                p["phase"].as_str().unwrap().to_string(),
-            )
-        })
-        .collect();
-    assert_eq!(got, expected, "same phases at the same ticks");
+    // Nothing ran twice or out of order.
+    assert_direct_phases(&report);
 
     // Every copy was dropped by the service it reached, as a duplicate or as stale.
     let on = |suffixes: &[&str]| -> u64 {
@@ -521,12 +433,7 @@ async fn duplicated_and_reordered_messages_execute_once_in_order() {
         ("planner", vec!["sensing/state"]),
         ("leg-control", vec!["sensing/state", "planner/leg_commands"]),
     ]) {
-        let pid = g.0.id().to_string();
-        Command::new("kill").args(["-TERM", &pid]).status().unwrap();
-        let out = std::mem::replace(&mut g.0, Command::new("true").spawn().unwrap())
-            .wait_with_output()
-            .unwrap();
-        assert!(out.status.success(), "{name}: {out:?}");
+        let out = stop(g, name);
         let counts: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
         assert_eq!(
             dropped(&counts),

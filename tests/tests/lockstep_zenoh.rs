@@ -10,6 +10,36 @@ use hwlv_services::logger::{open_recorder, Logger};
 use hwlv_sim::{Config, Terrain};
 use hwlv_viewer::Sink;
 
+/// The services over zenoh in one process, within `bound_s` seconds of wall time.
+async fn in_process(
+    c: &Config,
+    terrain: &Terrain,
+    seconds: f64,
+    clock: Clock,
+    logger: Option<Logger>,
+    faults: &hwlv_services::distributed::FaultLayer,
+    bound_s: u64,
+) -> (
+    hwlv_services::distributed::RunReport,
+    hwlv_services::logger::LoggerCounts,
+) {
+    tokio::time::timeout(
+        Duration::from_secs(bound_s),
+        run_in_process(
+            c,
+            terrain,
+            seconds,
+            clock,
+            logger,
+            &Interrupt::new(),
+            faults,
+        ),
+    )
+    .await
+    .expect("the run finished in time")
+    .unwrap()
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn distributed_lockstep_matches_the_direct_loop() {
     let c = Config::default();
@@ -23,24 +53,18 @@ async fn distributed_lockstep_matches_the_direct_loop() {
     std::fs::create_dir_all(&dir).unwrap();
     let rrd = dir.join("lockstep.rrd");
     let recorder = open_recorder(&c, &robot, &terrain, &[Sink::File(rrd.clone())]).unwrap();
-    let report = tokio::time::timeout(
-        Duration::from_secs(240),
-        run_in_process(
-            &c,
-            &terrain,
-            seconds,
-            Clock::Lockstep {
-                max_wait: Duration::from_millis(500),
-            },
-            Some(Logger::new(robot.clone(), Some(recorder))),
-            &Interrupt::new(),
-            &None,
-        ),
+    let (report, logged) = in_process(
+        &c,
+        &terrain,
+        seconds,
+        Clock::Lockstep {
+            max_wait: Duration::from_millis(500),
+        },
+        Some(Logger::new(robot.clone(), Some(recorder))),
+        &None,
+        240,
     )
-    .await
-    .expect("the lockstep run finished in time")
-    .unwrap();
-    let (report, logged) = report;
+    .await;
     // The logger received every tick's messages.
     for stream in [
         hwlv_protocol::Stream::PlantSensors,
@@ -96,21 +120,16 @@ async fn a_short_realtime_run_keeps_wall_clock_pace() {
     let c = Config::default();
     let terrain = Terrain::with_step(c.terrain.ground_size_m, 0.5, 0.08, 2.0);
     let seconds = 2.0;
-    let (report, logged) = tokio::time::timeout(
-        Duration::from_secs(60),
-        run_in_process(
-            &c,
-            &terrain,
-            seconds,
-            Clock::Realtime,
-            Some(Logger::new(RobotId::new(c.robot.id.clone()).unwrap(), None)),
-            &Interrupt::new(),
-            &None,
-        ),
+    let (report, logged) = in_process(
+        &c,
+        &terrain,
+        seconds,
+        Clock::Realtime,
+        Some(Logger::new(RobotId::new(c.robot.id.clone()).unwrap(), None)),
+        &None,
+        60,
     )
-    .await
-    .expect("the realtime run finished in time")
-    .unwrap();
+    .await;
     assert_eq!(report.ticks, 2000);
     // Wall-clock pace: not faster than real time, and not far behind it.
     assert!(
@@ -209,23 +228,18 @@ async fn dropped_joint_targets_cost_one_missed_tick_each() {
     )
     .unwrap();
     let faults = Some(std::sync::Arc::new(faults));
-    let (report, _) = tokio::time::timeout(
-        Duration::from_secs(120),
-        run_in_process(
-            &c,
-            &terrain,
-            2.0,
-            Clock::Lockstep {
-                max_wait: Duration::from_millis(50),
-            },
-            None,
-            &Interrupt::new(),
-            &faults,
-        ),
+    let (report, _) = in_process(
+        &c,
+        &terrain,
+        2.0,
+        Clock::Lockstep {
+            max_wait: Duration::from_millis(50),
+        },
+        None,
+        &faults,
+        120,
     )
-    .await
-    .expect("the run finished in time")
-    .unwrap();
+    .await;
     assert_eq!(report.ticks, 2000);
     let (stream, count) = report.faults[0];
     assert_eq!(stream, hwlv_protocol::Stream::JointTargets);
