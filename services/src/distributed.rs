@@ -151,6 +151,17 @@ async fn subscribe(
 /// The fault layer of a run: `None` sends every message as it is.
 pub type FaultLayer = Option<std::sync::Arc<Faults>>;
 
+/// What the fault layer did to each stream it touches (what this process sent through it).
+pub fn fault_counts(faults: &FaultLayer) -> Vec<(proto::Stream, FaultCount)> {
+    faults.as_ref().map_or_else(Vec::new, |f| {
+        proto::Stream::ALL
+            .iter()
+            .filter(|s| f.touches(**s))
+            .map(|s| (*s, f.count(*s)))
+            .collect()
+    })
+}
+
 /// A publisher of one stream, through the fault layer when there is one.
 struct Outlet {
     publisher: zenoh::pubsub::Publisher<'static>,
@@ -765,12 +776,8 @@ pub async fn run_in_process(
             r.add_inputs(name, &counts);
         }
     }
-    if let (Some(f), Ok(r)) = (faults, &mut report) {
-        r.faults = proto::Stream::ALL
-            .iter()
-            .filter(|s| f.touches(**s))
-            .map(|s| (*s, f.count(*s)))
-            .collect();
+    if let Ok(r) = &mut report {
+        r.faults = fault_counts(faults);
     }
     let counts = match logger {
         Some(task) => tokio::time::timeout(Duration::from_secs(30), task)

@@ -19,7 +19,8 @@ use hwlv_protocol as proto;
 use super::climb::{print_report, runtime, Scenario};
 use super::{bad_input, load_config, Cli, CliError};
 use crate::distributed::{
-    run_plant, start_leg_control, start_logger, start_planner, start_sensing, Interrupt,
+    fault_counts, run_plant, start_leg_control, start_logger, start_planner, start_sensing,
+    Interrupt,
 };
 use crate::logger::{open_recorder, Logger};
 use crate::net::peer_config;
@@ -151,7 +152,7 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
                 let terrain = terrain.as_ref().ok_or_else(|| anyhow!("no terrain"))?;
                 let interrupt = Interrupt::new();
                 interrupt.on_signals()?;
-                let report = run_plant(
+                let mut report = run_plant(
                     &session,
                     &config,
                     terrain,
@@ -161,6 +162,8 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
                     &faults,
                 )
                 .await?;
+                // What this process's layer did (to the readings and the truth it sent).
+                report.faults = fault_counts(&faults);
                 print_report(
                     out,
                     &report,
