@@ -102,6 +102,16 @@ impl InboxCounts {
         self.duplicate + self.stale
     }
 
+    /// One line for a report: `refused inputs: …; dropped N duplicates and M stale`.
+    pub fn summary(&self) -> String {
+        format!(
+            "refused inputs: {}; dropped {} duplicates and {} stale",
+            self.refused.summary(),
+            self.duplicate,
+            self.stale
+        )
+    }
+
     /// Adds another receiver's counts.
     pub fn merge(&mut self, other: &InboxCounts) {
         self.refused.merge(&other.refused);
@@ -213,6 +223,11 @@ impl Inbox {
             Received::Fresh(m) => Some(m),
             _ => None,
         }
+    }
+
+    /// The robot whose messages it takes.
+    pub fn robot(&self) -> &proto::RobotId {
+        &self.robot
     }
 
     /// What was refused so far.

@@ -105,7 +105,6 @@ pub fn open_recorder(
 
 /// The logger core.
 pub struct Logger {
-    robot: proto::RobotId,
     inbox: crate::inbox::Inbox,
     counts: LoggerCounts,
     recorder: Option<Recorder>,
@@ -119,7 +118,6 @@ impl Logger {
     pub fn new(robot: proto::RobotId, recorder: Option<Recorder>) -> Logger {
         Logger {
             inbox: crate::inbox::Inbox::new("logger", &robot),
-            robot,
             counts: LoggerCounts::default(),
             recorder,
             error: None,
@@ -129,7 +127,7 @@ impl Logger {
 
     /// The robot it records.
     pub fn robot(&self) -> &proto::RobotId {
-        &self.robot
+        self.inbox.robot()
     }
 
     /// What was counted so far.

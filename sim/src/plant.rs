@@ -370,7 +370,7 @@ impl Plant {
                 .motor_model(MotorModel::ForceBased)
                 .motor_position(
                     0.0,
-                    (2.0 * servo.abduction_kp_nm_per_rad) as f32,
+                    (servo.abduction_kp_nm_per_rad * half_angle_secant(0.0, 0.0)) as f32,
                     servo.abduction_kd_nm_s_per_rad as f32,
                 )
                 .motor_max_force(servo.hip_max_torque_nm as f32);

@@ -326,13 +326,7 @@ pub fn print_report(
         }
         for (service, c) in &report.inputs {
             if c.refused.total() + c.dropped() > 0 {
-                writeln!(
-                    out,
-                    "{service} refused inputs: {}; dropped {} duplicates and {} stale.",
-                    c.refused.summary(),
-                    c.duplicate,
-                    c.stale
-                )?;
+                writeln!(out, "{service} {}.", c.summary())?;
             }
         }
         if let Some(l) = logged {

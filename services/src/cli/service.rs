@@ -214,13 +214,7 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
                     if args.json {
                         writeln!(out, "{}", super::climb::inputs_json(&c))?;
                     } else {
-                        writeln!(
-                            out,
-                            "refused inputs: {}; dropped {} duplicates and {} stale",
-                            c.refused.summary(),
-                            c.duplicate,
-                            c.stale
-                        )?;
+                        writeln!(out, "{}", c.summary())?;
                     }
                 }
                 Ok(())
