@@ -20,7 +20,7 @@ pub use error::DecodeError;
 
 use crate::keys::RobotId;
 use crate::messages::{
-    truncate_to_char_boundary, Contact, GroundTruth, Header, Imu, JointTargets, LegCommand,
+    truncate_to_char_boundary, Barrier, Contact, GroundTruth, Header, Imu, JointTargets, LegCommand,
     LegCommands, LegId, LegJointTarget, LegReading, LegSensing, LegTruth, Message, MessageKind,
     Phase, PlannerStatus, Pose, SensingState, SensorReadings, WheelCommand, MAX_EVENT_BYTES,
 };
@@ -32,7 +32,7 @@ pub const MAGIC: [u8; 4] = *b"HWLV";
 
 /// Version of the wire format. Any change to the bytes of any message, or to the meaning or
 /// unit of a field, bumps it; receivers refuse every other version.
-pub const PROTOCOL_VERSION: u16 = 2;
+pub const PROTOCOL_VERSION: u16 = 3;
 
 /// Length of the fixed frame prefix (magic, version, kind, reserved, length), in bytes.
 pub const FRAME_PREFIX_LEN: usize = 12;
@@ -69,6 +69,8 @@ pub fn encode_into(msg: &Message, buf: &mut Vec<u8>) {
         Message::SensingState(m) => put_sensing_state(&mut w, m),
         Message::LegCommands(m) => put_leg_commands(&mut w, m),
         Message::PlannerStatus(m) => put_planner_status(&mut w, m),
+        // A header and nothing else.
+        Message::Barrier(_) => {}
     }
     let len = u32::try_from(w.len() - FRAME_PREFIX_LEN).unwrap_or(u32::MAX);
     w.patch_u32(LENGTH_OFFSET, len);
@@ -142,6 +144,7 @@ fn decode_with(frame: &mut Frame<'_>) -> Result<Message, DecodeError> {
         MessageKind::SensingState => Message::SensingState(get_sensing_state(r, header)?),
         MessageKind::LegCommands => Message::LegCommands(get_leg_commands(r, header)?),
         MessageKind::PlannerStatus => Message::PlannerStatus(get_planner_status(r, header)?),
+        MessageKind::Barrier => Message::Barrier(Barrier { header }),
     };
     if r.remaining() != 0 {
         return Err(DecodeError::LengthMismatch {

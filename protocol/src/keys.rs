@@ -286,7 +286,8 @@ impl Stream {
         format!("{KEY_ROOT}/*/{}", self.suffix())
     }
 
-    /// The kind of message published on this stream.
+    /// The kind of message published on this stream (a lockstep [`Barrier`](crate::Barrier)
+    /// may come on the keys of the loop as well: [`Self::carries_barriers`]).
     pub fn kind(self) -> MessageKind {
         match self {
             Stream::PlantSensors => MessageKind::SensorReadings,
@@ -298,16 +299,24 @@ impl Stream {
         }
     }
 
-    /// The stream a message kind is published on (the inverse of [`Self::kind`]).
-    pub fn of_kind(kind: MessageKind) -> Stream {
-        match kind {
+    /// The stream a message kind is published on (the inverse of [`Self::kind`]); `None` for
+    /// a [`Barrier`](crate::Barrier), which has no stream of its own.
+    pub fn of_kind(kind: MessageKind) -> Option<Stream> {
+        Some(match kind {
             MessageKind::SensorReadings => Stream::PlantSensors,
             MessageKind::GroundTruth => Stream::PlantTruth,
             MessageKind::JointTargets => Stream::JointTargets,
             MessageKind::SensingState => Stream::SensingState,
             MessageKind::LegCommands => Stream::LegCommands,
             MessageKind::PlannerStatus => Stream::PlannerStatus,
-        }
+            MessageKind::Barrier => return None,
+        })
+    }
+
+    /// Whether the lockstep plant's barriers travel on this stream's key: the keys of the
+    /// control loop (readings, state, commands, joint targets), not the truth or the status.
+    pub fn carries_barriers(self) -> bool {
+        !matches!(self, Stream::PlantTruth | Stream::PlannerStatus)
     }
 
     /// The service that publishes this stream.
@@ -406,7 +415,7 @@ mod tests {
         for (s, e) in Stream::ALL.into_iter().zip(expected) {
             assert_eq!(s.key(&r), e);
             assert_eq!(Stream::parse_key(e), Some((r.clone(), s)));
-            assert_eq!(Stream::of_kind(s.kind()), s);
+            assert_eq!(Stream::of_kind(s.kind()), Some(s));
             assert!(s.nominal_rate_hz() > 0.0);
         }
         assert_eq!(all_key(&r), "hwlv/hwlv-01_a/**");

@@ -29,7 +29,7 @@ pub use keys::{
     alive_key, alive_pattern, all_key, RobotId, RobotIdError, Service, Stream, KEY_ROOT,
 };
 pub use messages::{
-    Contact, GroundTruth, Header, Imu, JointTargets, LegCommand, LegCommands, LegId,
+    Barrier, Contact, GroundTruth, Header, Imu, JointTargets, LegCommand, LegCommands, LegId,
     LegJointTarget, LegReading, LegSensing, LegTruth, Link, Message, MessageKind, ParseNameError,
     Phase, PlannerStatus, Pose, SensingState, SensorReadings, WheelCommand, MAX_EVENT_BYTES,
 };

@@ -156,6 +156,8 @@ pub enum MessageKind {
     LegCommands = 5,
     /// [`PlannerStatus`], wire code 6.
     PlannerStatus = 6,
+    /// [`Barrier`], wire code 7.
+    Barrier = 7,
 }
 
 named_enum!(MessageKind, "message kind", [
@@ -165,6 +167,7 @@ named_enum!(MessageKind, "message kind", [
     SensingState => "sensing_state",
     LegCommands => "leg_commands",
     PlannerStatus => "planner_status",
+    Barrier => "barrier",
 ]);
 
 impl MessageKind {
@@ -492,6 +495,20 @@ named_enum!(Phase, "phase", [
     SafeHold => "safe_hold",
 ]);
 
+/// The lockstep plant's barrier, a header and nothing else: "everything sent before me on this
+/// key has arrived". The plant sends one on `plant/sensors` when an answer is overdue; sensing
+/// passes it on `sensing/state` after everything before it, the planner on
+/// `planner/leg_commands`, and leg control, once it has it from both, on
+/// `control/joint_targets`. When it is back, every message made from the readings up to its
+/// sim time has arrived, or never will: the plant knows at once that an answer was lost. The
+/// header's `seq` counts the plant's barriers; its `sim_time_ns` is that of the newest readings
+/// the plant had sent. Machinery of the simulation's clock, absent on a robot in real time.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Barrier {
+    /// `seq`: the plant's count of barriers; `sim_time_ns`: its newest readings' sim time.
+    pub header: Header,
+}
+
 /// Planner → logger: where the gait sequence is and why.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PlannerStatus {
@@ -560,6 +577,8 @@ pub enum Message {
     LegCommands(LegCommands),
     /// See [`PlannerStatus`].
     PlannerStatus(PlannerStatus),
+    /// See [`Barrier`].
+    Barrier(Barrier),
 }
 
 impl Message {
@@ -572,6 +591,7 @@ impl Message {
             Message::SensingState(_) => MessageKind::SensingState,
             Message::LegCommands(_) => MessageKind::LegCommands,
             Message::PlannerStatus(_) => MessageKind::PlannerStatus,
+            Message::Barrier(_) => MessageKind::Barrier,
         }
     }
 
@@ -584,6 +604,7 @@ impl Message {
             Message::SensingState(m) => &m.header,
             Message::LegCommands(m) => &m.header,
             Message::PlannerStatus(m) => &m.header,
+            Message::Barrier(m) => &m.header,
         }
     }
 
@@ -596,6 +617,7 @@ impl Message {
             Message::SensingState(m) => &mut m.header,
             Message::LegCommands(m) => &mut m.header,
             Message::PlannerStatus(m) => &mut m.header,
+            Message::Barrier(m) => &mut m.header,
         }
     }
 }
@@ -616,7 +638,8 @@ from_message!(
     JointTargets,
     SensingState,
     LegCommands,
-    PlannerStatus
+    PlannerStatus,
+    Barrier
 );
 
 #[cfg(test)]
@@ -662,7 +685,7 @@ mod tests {
             assert_eq!(k.to_string().parse::<MessageKind>().unwrap(), k);
         }
         assert_eq!(MessageKind::from_code(0), None);
-        assert_eq!(MessageKind::from_code(7), None);
+        assert_eq!(MessageKind::from_code(8), None);
     }
 
     #[test]

@@ -98,7 +98,7 @@ fn encode_into_reuses_and_clears_the_buffer() {
 
 #[test]
 fn wrong_version_is_refused() {
-    for version in [0u16, 1, 3, 0x0200, u16::MAX] {
+    for version in [0u16, 1, 2, 4, 0x0300, u16::MAX] {
         let mut bytes = frame(common::sensor_readings());
         bytes[4..6].copy_from_slice(&version.to_le_bytes());
         let err = decode(&bytes).unwrap_err();
@@ -116,7 +116,7 @@ fn wrong_version_is_refused() {
 
 #[test]
 fn unknown_kind_is_refused() {
-    for kind in [0u8, 7, 0x80, u8::MAX] {
+    for kind in [0u8, 8, 0x80, u8::MAX] {
         let mut bytes = frame(common::sensor_readings());
         bytes[6] = kind;
         assert_eq!(decode(&bytes), Err(DecodeError::UnknownKind(kind)));
@@ -544,7 +544,10 @@ fn seq_filter_on_decoded_headers() {
 fn streams_carry_their_kind() {
     let robot = common::robot();
     for msg in common::golden_examples() {
-        let stream = Stream::of_kind(msg.kind());
+        let Some(stream) = Stream::of_kind(msg.kind()) else {
+            assert_eq!(msg.kind(), MessageKind::Barrier);
+            continue;
+        };
         let key = stream.key(&robot);
         assert_eq!(Stream::parse_key(&key), Some((robot.clone(), stream)));
         assert_eq!(stream.kind(), msg.kind());

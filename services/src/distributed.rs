@@ -19,8 +19,8 @@ use hwlv_protocol as proto;
 use hwlv_sim::{Config, Plant, Terrain};
 
 use crate::faults::{FaultCount, Faults};
-use crate::inbox::{Inbox, InboxCounts};
-use crate::leg_control::{CommandPairing, LegControl, StateClock};
+use crate::inbox::{Inbox, InboxCounts, Received};
+use crate::leg_control::{BarrierJoin, CommandPairing, LegControl, StateClock};
 use crate::logger::{Logger, LoggerCounts};
 use crate::metrics::{ClimbMetrics, ClimbObserver};
 use crate::net::open_loopback_mesh;
@@ -44,6 +44,8 @@ pub struct RunReport {
     pub wall_time_s: f64,
     /// Ticks on which the plant reused its last targets (lockstep over zenoh only).
     pub missed_ticks: u64,
+    /// Barriers the lockstep plant sent round the loop because an answer was overdue.
+    pub barriers: u64,
     /// Phase changes and events, as the planner published them.
     pub phases: Vec<PhaseRecord>,
     pub final_phase: proto::Phase,
@@ -66,6 +68,7 @@ impl RunReport {
             sim_time_s: 0.0,
             wall_time_s: 0.0,
             missed_ticks: 0,
+            barriers: 0,
             phases: Vec::new(),
             final_phase: proto::Phase::Idle,
             legs_climbed: 0,
@@ -214,11 +217,14 @@ async fn wait_matched_for(p: &zenoh::pubsub::Publisher<'_>, bound: Duration) -> 
 /// that the recording has every tick; it starts without one after that.
 pub const RECORDER_WAIT: Duration = Duration::from_secs(3);
 
+/// Sends `msg` through the fault layer (a barrier passes it untouched).
 async fn put(o: &Outlet, msg: &proto::Message) -> anyhow::Result<()> {
     let bytes = proto::encode(msg);
     let payloads = match &o.faults {
-        None => vec![bytes],
-        Some(f) => f.apply(o.stream, msg.header().seq, msg.header().sim_time_ns, bytes),
+        Some(f) if !matches!(msg, proto::Message::Barrier(_)) => {
+            f.apply(o.stream, msg.header().seq, msg.header().sim_time_ns, bytes)
+        }
+        _ => vec![bytes],
     };
     for b in payloads {
         o.publisher.put(b).await.map_err(|e| anyhow!("put: {e}"))?;
@@ -227,8 +233,9 @@ async fn put(o: &Outlet, msg: &proto::Message) -> anyhow::Result<()> {
 }
 
 /// A service that answers each fresh message on `input` (for this robot, in sequence) with the
-/// messages `handle` returns, each sent on the output at its index. The task returns what its
-/// [`Inbox`] refused and dropped.
+/// messages `handle` returns, each sent on the output at its index, and passes each lockstep
+/// barrier on, after them, on its outputs of the loop. The task returns what its [`Inbox`]
+/// refused and dropped.
 // What it answers, for which robot, through which faults: each a plain value of the call.
 #[allow(clippy::too_many_arguments)]
 async fn spawn_responder(
@@ -256,8 +263,17 @@ async fn spawn_responder(
             tokio::select! {
                 _ = stop.changed() => break,
                 Some(bytes) = rx.recv() => {
-                    let Some(m) = inbox.fresh(input, &bytes) else { continue };
-                    for (i, reply) in handle(m) {
+                    let replies = match inbox.receive(input, &bytes) {
+                        Received::Fresh(m) => handle(m),
+                        Received::Barrier(b) => outs
+                            .iter()
+                            .enumerate()
+                            .filter(|(_, o)| o.stream.carries_barriers())
+                            .map(|(i, _)| (i, proto::Message::Barrier(b.clone())))
+                            .collect(),
+                        Received::Refused | Received::Dropped => continue,
+                    };
+                    for (i, reply) in replies {
                         let Some(out) = outs.get(i) else { continue };
                         if put(out, &reply).await.is_err() { return inbox.counts() }
                     }
@@ -358,17 +374,28 @@ pub async fn start_leg_control(
         let (_a, _b) = (sub_s, sub_c);
         wait_matched(&out.publisher).await;
         let mut pairing = CommandPairing::default();
+        let mut barriers = BarrierJoin::default();
         loop {
             tokio::select! {
                 _ = stop.changed() => break,
                 Some(bytes) = rx_s.recv() => {
-                    let m = inbox.fresh(proto::Stream::SensingState, &bytes);
-                    if let Some(proto::Message::SensingState(s)) = m { pairing.push_state(s); }
+                    match inbox.receive(proto::Stream::SensingState, &bytes) {
+                        Received::Fresh(proto::Message::SensingState(s)) => pairing.push_state(s),
+                        Received::Barrier(t) => barriers.from_states(t),
+                        _ => {}
+                    }
                 }
                 Some(bytes) = rx_c.recv() => {
-                    let m = inbox.fresh(proto::Stream::LegCommands, &bytes);
-                    if let Some(proto::Message::LegCommands(c)) = m { pairing.push_commands(c); }
+                    match inbox.receive(proto::Stream::LegCommands, &bytes) {
+                        Received::Fresh(proto::Message::LegCommands(c)) => pairing.push_commands(c),
+                        Received::Barrier(t) => barriers.from_commands(t),
+                        _ => {}
+                    }
                 }
+            }
+            let settled = barriers.take();
+            if let Some(b) = &settled {
+                pairing.settle(b.header.sim_time_ns);
             }
             while let Some((state, cmds)) = pairing.answerable() {
                 let dt = clock.dt(state.header.sim_time_ns, tick_s);
@@ -377,6 +404,12 @@ pub async fn start_leg_control(
                     .await
                     .is_err()
                 {
+                    return inbox.counts();
+                }
+            }
+            // After every answer it settled.
+            if let Some(b) = settled {
+                if put(&out, &proto::Message::Barrier(b)).await.is_err() {
                     return inbox.counts();
                 }
             }
@@ -460,13 +493,16 @@ pub enum Answer {
 /// Pairs the joint targets that arrive with the tick the lockstep plant waits for: an answer
 /// to later readings is kept for its own tick (and tells that the one waited for was lost),
 /// so that one lost message costs one missed tick, not a wait on every tick after it.
+/// A barrier back from the loop settles every answer up to its sim time the same way.
 #[derive(Clone, Debug, Default)]
 pub struct AnswerMatch {
     pending: Option<proto::JointTargets>,
+    settled_ns: Option<u64>,
 }
 
 impl AnswerMatch {
-    /// What is known of the answer to the readings of `source_ns` before waiting for it.
+    /// What is known of the answer to the readings of `source_ns` before waiting for it (or
+    /// after a barrier).
     pub fn before_wait(&mut self, source_ns: u64) -> Answer {
         match self.pending.take() {
             Some(t) if t.header.sim_time_ns == source_ns => Answer::Found(t.legs),
@@ -474,8 +510,15 @@ impl AnswerMatch {
                 self.pending = Some(t);
                 Answer::Lost
             }
+            _ if self.settled_ns.is_some_and(|t| t >= source_ns) => Answer::Lost,
             _ => Answer::NotYet,
         }
+    }
+
+    /// A barrier of sim time `through_ns` came back: every answer to readings up to then that
+    /// was to come has come.
+    pub fn settle(&mut self, through_ns: u64) {
+        self.settled_ns = Some(self.settled_ns.map_or(through_ns, |t| t.max(through_ns)));
     }
 
     /// Fresh targets `t` arrived while waiting for the answer to `source_ns`.
@@ -493,34 +536,71 @@ impl AnswerMatch {
     }
 }
 
-/// Waits until `deadline` for the joint targets computed from the readings of sim time
-/// `source_ns`; past it, or as soon as it is known to be lost, the last targets stay and the
-/// tick counts as missed.
-async fn wait_for_targets(
-    rx: &mut mpsc::UnboundedReceiver<Vec<u8>>,
-    inbox: &mut Inbox,
-    answers: &mut AnswerMatch,
-    source_ns: u64,
-    last: &mut [proto::LegJointTarget; 4],
-    deadline: tokio::time::Instant,
-    missed: &mut u64,
-) -> anyhow::Result<()> {
-    let mut answer = answers.before_wait(source_ns);
-    while answer == Answer::NotYet {
-        answer = match tokio::time::timeout_at(deadline, rx.recv()).await {
-            Ok(Some(bytes)) => match inbox.fresh(proto::Stream::JointTargets, &bytes) {
-                Some(proto::Message::JointTargets(t)) => answers.offer(t, source_ns),
-                _ => Answer::NotYet,
-            },
-            Ok(None) => return Err(anyhow!("the joint-target subscription closed")),
-            Err(_) => Answer::Lost,
-        };
+/// The lockstep plant's side of the loop: the answers it waits for, and its barriers.
+struct LockstepWait<'a> {
+    rx: &'a mut mpsc::UnboundedReceiver<Vec<u8>>,
+    inbox: &'a mut Inbox,
+    answers: &'a mut AnswerMatch,
+    sensors_out: &'a Outlet,
+    robot: &'a proto::RobotId,
+    /// Barriers sent so far (their sequence numbers).
+    barriers: &'a mut u64,
+    max_wait: Duration,
+    barrier_after: Duration,
+}
+
+impl LockstepWait<'_> {
+    /// Waits for the joint targets computed from the readings of sim time `source_ns`, the
+    /// newest readings sent being of `newest_ns`. Every `barrier_after` without them it sends a
+    /// [`proto::Barrier`] of `newest_ns` round the loop; when one is back, every answer to
+    /// readings up to its time has come or never will, so a lost one (a reading, a state or the
+    /// targets lost on the way) is known lost in one round trip, not after the bound. Past
+    /// `max_wait` (a service gone) or once it is known lost, the last targets stay and the
+    /// tick counts as missed. Which ticks are missed depends only on which messages were lost.
+    async fn targets(
+        &mut self,
+        source_ns: u64,
+        newest_ns: u64,
+        last: &mut [proto::LegJointTarget; 4],
+        missed: &mut u64,
+    ) -> anyhow::Result<()> {
+        let start = tokio::time::Instant::now();
+        let deadline = start + self.max_wait;
+        let mut barrier_at = start + self.barrier_after;
+        let mut answer = self.answers.before_wait(source_ns);
+        while answer == Answer::NotYet {
+            let now = tokio::time::Instant::now();
+            if now >= deadline {
+                break;
+            }
+            if now >= barrier_at {
+                let header = proto::Header::new(self.robot.clone(), *self.barriers, newest_ns);
+                put(self.sensors_out, &proto::Message::Barrier(proto::Barrier { header })).await?;
+                *self.barriers += 1;
+                barrier_at = now + self.barrier_after;
+            }
+            let wake = barrier_at.min(deadline);
+            answer = match tokio::time::timeout_at(wake, self.rx.recv()).await {
+                Ok(Some(bytes)) => match self.inbox.receive(proto::Stream::JointTargets, &bytes) {
+                    Received::Fresh(proto::Message::JointTargets(t)) => {
+                        self.answers.offer(t, source_ns)
+                    }
+                    Received::Barrier(b) => {
+                        self.answers.settle(b.header.sim_time_ns);
+                        self.answers.before_wait(source_ns)
+                    }
+                    _ => Answer::NotYet,
+                },
+                Ok(None) => return Err(anyhow!("the joint-target subscription closed")),
+                Err(_) => Answer::NotYet,
+            };
+        }
+        match answer {
+            Answer::Found(legs) => *last = legs,
+            _ => *missed += 1,
+        }
+        Ok(())
     }
-    match answer {
-        Answer::Found(legs) => *last = legs,
-        _ => *missed += 1,
-    }
-    Ok(())
 }
 
 /// A stop request from outside the run (SIGINT or SIGTERM): the plant ends at the next tick and
@@ -559,13 +639,32 @@ impl Interrupt {
     }
 }
 
+/// How long a lockstep plant waits for an answer before it sends a barrier round the loop.
+pub const BARRIER_AFTER: Duration = Duration::from_millis(2);
+
+impl Clock {
+    /// Lockstep with the bound `max_wait` and a barrier every [`BARRIER_AFTER`].
+    pub fn lockstep(max_wait: Duration) -> Clock {
+        Clock::Lockstep {
+            max_wait,
+            barrier_after: BARRIER_AFTER,
+        }
+    }
+}
+
 /// Who sets the pace of the plant.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Clock {
     /// Each tick waits for the joint targets computed from the readings of the tick before
-    /// ([`TargetDelay`]), at most `max_wait`; past that the last targets are reused and the tick
-    /// counts as missed. Deterministic.
-    Lockstep { max_wait: Duration },
+    /// ([`TargetDelay`]), sending a [`proto::Barrier`] round the loop every `barrier_after`
+    /// without them (a lost answer is then known lost in one round trip), at most `max_wait`; a
+    /// lost answer, or none by then, leaves the last targets and counts the tick as missed.
+    /// Deterministic: which ticks are missed depends on which messages were lost, not on when
+    /// answers come.
+    Lockstep {
+        max_wait: Duration,
+        barrier_after: Duration,
+    },
     /// The plant steps at wall-clock pace and uses the newest targets it has; a tick whose
     /// targets were not computed from the previous tick's readings counts as missed.
     Realtime,
@@ -644,17 +743,27 @@ pub async fn run_plant(
     let mut in_flight: std::collections::VecDeque<u64> =
         std::collections::VecDeque::with_capacity(2);
     for _ in 0..steps {
-        if let Clock::Lockstep { max_wait } = clock {
+        if let Clock::Lockstep {
+            max_wait,
+            barrier_after,
+        } = clock
+        {
             if in_flight.len() >= 2 {
                 if let Some(source_ns) = in_flight.pop_front() {
-                    let deadline = tokio::time::Instant::now() + max_wait;
-                    wait_for_targets(
-                        &mut rx_t,
-                        &mut inbox,
-                        &mut answers,
+                    let mut wait = LockstepWait {
+                        rx: &mut rx_t,
+                        inbox: &mut inbox,
+                        answers: &mut answers,
+                        sensors_out: &sensors_out,
+                        robot: &robot,
+                        barriers: &mut report.barriers,
+                        max_wait,
+                        barrier_after,
+                    };
+                    wait.targets(
                         source_ns,
+                        previous_reading_ns,
                         &mut last,
-                        deadline,
                         &mut report.missed_ticks,
                     )
                     .await?;
@@ -678,19 +787,15 @@ pub async fn run_plant(
         plant.set_targets(&last);
         plant.step();
         report.ticks += 1;
-        readings = plant.sensors();
+        let mut readings = plant.sensors();
         readings.header.seq += seq_offset;
         previous_reading_ns = readings.header.sim_time_ns;
-        put(
-            &sensors_out,
-            &proto::Message::SensorReadings(readings.clone()),
-        )
-        .await?;
+        put(&sensors_out, &proto::Message::SensorReadings(readings)).await?;
         // Built once: published, then observed by reference (no copy per tick).
         let truth = proto::Message::GroundTruth(plant.truth());
         put(&truth_out, &truth).await?;
         if matches!(clock, Clock::Lockstep { .. }) {
-            in_flight.push_back(readings.header.sim_time_ns);
+            in_flight.push_back(previous_reading_ns);
         }
         // Planner status: phases, and the end of the run.
         while let Ok(bytes) = rx_st.try_recv() {

@@ -4,6 +4,10 @@
 //! run with faults is reproducible and the services of one run, in one process or in several,
 //! agree on it.
 //!
+//! The lockstep plant's barriers ([`proto::Barrier`]) pass untouched: they are the simulated
+//! clock's machinery, not the robot's messages, and stand for what a network simulator knows of
+//! its own losses (that nothing more is on its way).
+//!
 //! A fault file (TOML), for `hwlv climb --faults FILE`:
 //!
 //! ```toml

@@ -131,6 +131,9 @@ pub enum Received {
     Refused,
     /// A duplicate or an older message than the last one taken.
     Dropped,
+    /// The lockstep plant's barrier: everything sent before it on this key has arrived (no
+    /// sequence filter: a barrier carries no data).
+    Barrier(proto::Barrier),
 }
 
 /// One service's receiving side: decodes what arrives for `robot`, refuses the rest, and keeps
@@ -176,6 +179,9 @@ impl Inbox {
                 Refusals::KINDS[5],
                 format!("a message for robot {:?}", m.header().robot.as_str()),
             ),
+            Ok(m) if m.kind() == proto::MessageKind::Barrier && stream.carries_barriers() => {
+                return Some(m)
+            }
             Ok(m) if m.kind() != stream.kind() => (
                 Refusals::KINDS[6],
                 format!("{} where {} belong", m.kind(), stream.kind()),
@@ -199,11 +205,14 @@ impl Inbox {
     }
 
     /// [`Inbox::accept`], then the stream's sequence filter: a duplicate or stale message is
-    /// dropped and counted.
+    /// dropped and counted. A barrier, on a key of the loop, passes without the filter.
     pub fn receive(&mut self, stream: proto::Stream, bytes: &[u8]) -> Received {
         let Some(m) = self.accept(stream, bytes) else {
             return Received::Refused;
         };
+        if let proto::Message::Barrier(b) = m {
+            return Received::Barrier(b);
+        }
         if self
             .filters
             .entry(stream)

@@ -48,13 +48,22 @@ pub struct LegControlCounts {
 /// off the loop's critical path (plant → sensing → leg control → plant). The first state has no
 /// commands before it: the legs hold, once the planner has answered that state (it is up).
 /// Commands come in the order of their states; once newer ones have arrived, those the oldest
-/// waiting state needs were lost, and that state goes unanswered (the plant reuses its last
-/// targets for it).
+/// waiting state needs were lost, and that state is answered with the commands of the state
+/// answered before it (held, as a servo loop holds its last set-point when one is late; counted).
+/// In lockstep a barrier that has come by both ways (from sensing, and through the planner)
+/// tells the same without newer commands: every command for the states up to its sim time has
+/// arrived or never will ([`CommandPairing::settle`]). Which states are answered with which
+/// commands depends only on which messages arrived, never on when, so a lockstep run with lost
+/// commands is reproducible.
 #[derive(Clone, Debug, Default)]
 pub struct CommandPairing {
     states: std::collections::BTreeMap<u64, proto::SensingState>,
     commands: std::collections::BTreeMap<u64, [proto::LegCommand; 4]>,
-    answered_any: bool,
+    /// The commands of the last state answered (`None` before the first).
+    last: Option<[proto::LegCommand; 4]>,
+    held: u64,
+    /// Sim time through which every command that will come has come.
+    settled_ns: Option<u64>,
 }
 
 impl CommandPairing {
@@ -68,34 +77,102 @@ impl CommandPairing {
         self.commands.insert(c.source_seq, c.legs);
     }
 
+    /// Every command for the states up to sim time `through_ns` that was going to arrive has
+    /// arrived (a lockstep barrier came by both ways).
+    pub fn settle(&mut self, through_ns: u64) {
+        self.settled_ns = Some(self.settled_ns.map_or(through_ns, |t| t.max(through_ns)));
+    }
+
+    /// States answered with held commands, because theirs were lost.
+    pub fn held(&self) -> u64 {
+        self.held
+    }
+
     /// The oldest state that can be answered now, with its commands; `None` until one can.
     pub fn answerable(&mut self) -> Option<(proto::SensingState, [proto::LegCommand; 4])> {
         loop {
-            let (&seq, _) = self.states.iter().next()?;
-            // State k takes the commands of state k−1. The first one holds, but only once the
-            // planner has answered that very state: then it is up, and the next ones will come.
-            let needed = if self.answered_any {
-                seq.saturating_sub(1)
-            } else {
-                seq
-            };
-            let Some(found) = self.commands.get(&needed) else {
-                if self.commands.keys().any(|k| *k > needed) {
+            let (&seq, state) = self.states.iter().next()?;
+            // The commands of states up to k will never come: newer ones came (they come in
+            // order), or a barrier past this state did.
+            let settled = self
+                .settled_ns
+                .is_some_and(|t| t >= state.header.sim_time_ns);
+            let later = |k: u64| settled || self.commands.keys().any(|c| *c > k);
+            let cmds = match &self.last {
+                // The first state holds, but only once the planner has answered that very
+                // state: then it is up, and the next ones will come. A state from before the
+                // planner came up is skipped.
+                None if self.commands.contains_key(&seq) => Default::default(),
+                None if later(seq) => {
                     self.states.remove(&seq);
                     continue;
                 }
-                return None;
+                None => return None,
+                // State k takes the commands of state k−1, or, once they are known lost, the
+                // ones held.
+                Some(last) => match self.commands.get(&seq.saturating_sub(1)) {
+                    Some(found) => found.clone(),
+                    None if later(seq.saturating_sub(1)) => {
+                        self.held += 1;
+                        last.clone()
+                    }
+                    None => return None,
+                },
             };
-            let cmds = if self.answered_any {
-                found.clone()
-            } else {
-                Default::default()
-            };
-            self.answered_any = true;
+            self.last = Some(cmds.clone());
             let state = self.states.remove(&seq)?;
             self.commands.retain(|k, _| *k >= seq);
             return Some((state, cmds));
         }
+    }
+}
+
+/// Leg control's join of the lockstep barriers that reach it by its two ways, from sensing and
+/// through the planner: a barrier has passed when it has come by both, and then every state and
+/// every command made from readings up to its sim time has arrived or never will.
+#[derive(Clone, Debug, Default)]
+pub struct BarrierJoin {
+    states: Option<proto::Barrier>,
+    commands: Option<proto::Barrier>,
+    passed_ns: Option<u64>,
+}
+
+impl BarrierJoin {
+    /// A barrier on the sensing state's key.
+    pub fn from_states(&mut self, b: proto::Barrier) {
+        keep_newest(&mut self.states, b);
+    }
+
+    /// A barrier on the planner commands' key.
+    pub fn from_commands(&mut self, b: proto::Barrier) {
+        keep_newest(&mut self.commands, b);
+    }
+
+    /// The newest barrier that has come by both ways and was not taken before.
+    pub fn take(&mut self) -> Option<proto::Barrier> {
+        let (a, b) = (self.states.as_ref()?, self.commands.as_ref()?);
+        let both = if a.header.sim_time_ns <= b.header.sim_time_ns {
+            a
+        } else {
+            b
+        };
+        if self
+            .passed_ns
+            .is_some_and(|t| t >= both.header.sim_time_ns)
+        {
+            return None;
+        }
+        self.passed_ns = Some(both.header.sim_time_ns);
+        Some(both.clone())
+    }
+}
+
+fn keep_newest(slot: &mut Option<proto::Barrier>, b: proto::Barrier) {
+    if slot
+        .as_ref()
+        .is_none_or(|s| s.header.sim_time_ns < b.header.sim_time_ns)
+    {
+        *slot = Some(b);
     }
 }
 
@@ -518,7 +595,7 @@ mod tests {
     }
 
     #[test]
-    fn a_state_whose_commands_were_lost_goes_unanswered() {
+    fn a_state_whose_commands_were_lost_holds_the_last_ones() {
         // The planner came up after state 1: its first commands are those of state 2.
         let mut p = CommandPairing::default();
         p.push_state(state(1));
@@ -530,21 +607,71 @@ mod tests {
             (2, Default::default()),
             "state 1 is skipped"
         );
-        // Later, the commands of state 2 are lost on the way; those of state 3 come.
+        // Later, the commands of states 2 and 3 are lost on the way; those of state 4 come.
         let mut p = CommandPairing::default();
         p.push_state(state(1));
         p.push_commands(commands_of(1, 1.0));
         p.answerable().unwrap();
         p.push_state(state(2));
-        p.answerable().unwrap();
+        let (_, c) = p.answerable().unwrap();
+        assert_eq!(c[0], proto::LegCommand::Drive { wheel_rad_s: 1.0 });
         p.push_state(state(3));
         p.push_state(state(4));
-        p.push_commands(commands_of(3, 3.0));
+        p.push_state(state(5));
+        assert!(p.answerable().is_none(), "the commands of 2 may still come");
+        p.push_commands(commands_of(4, 4.0));
+        for seq in [3, 4] {
+            let (s, c) = p.answerable().unwrap();
+            assert_eq!(s.header.seq, seq);
+            assert_eq!(
+                c[0],
+                proto::LegCommand::Drive { wheel_rad_s: 1.0 },
+                "state {seq} holds the commands of state 1"
+            );
+        }
         let (s, c) = p.answerable().unwrap();
-        assert_eq!(s.header.seq, 4, "state 3 is skipped");
-        assert_eq!(c[0], proto::LegCommand::Drive { wheel_rad_s: 3.0 });
+        assert_eq!(s.header.seq, 5);
+        assert_eq!(c[0], proto::LegCommand::Drive { wheel_rad_s: 4.0 });
         assert!(p.answerable().is_none());
+        assert_eq!(p.held(), 2);
     }
+
+    #[test]
+    fn a_barrier_settles_the_commands_that_never_came() {
+        let at = |seq: u64| {
+            let mut s = state(seq);
+            s.header.sim_time_ns = seq * 1_000_000;
+            s
+        };
+        let mut p = CommandPairing::default();
+        p.push_state(at(1));
+        p.push_commands(commands_of(1, 1.0));
+        p.answerable().unwrap();
+        // The commands of states 2 and 3 were lost, and no newer ones come (the planner's
+        // answer to state 3 is lost too): without a barrier, state 3 would wait.
+        p.push_state(at(2));
+        p.answerable().unwrap();
+        p.push_state(at(3));
+        assert!(p.answerable().is_none());
+        // A barrier of an older sim time settles nothing here.
+        p.settle(2_000_000);
+        assert!(p.answerable().is_none());
+        p.settle(3_000_000);
+        let (s, c) = p.answerable().unwrap();
+        assert_eq!(s.header.seq, 3);
+        assert_eq!(c[0], proto::LegCommand::Drive { wheel_rad_s: 1.0 }, "held");
+        assert_eq!(p.held(), 1);
+        // Before the planner is up, a settled state is skipped, not held.
+        let mut p = CommandPairing::default();
+        p.push_state(at(1));
+        p.settle(1_000_000);
+        assert!(p.answerable().is_none());
+        p.push_state(at(2));
+        p.push_commands(commands_of(2, 2.0));
+        let (s, c) = p.answerable().unwrap();
+        assert_eq!((s.header.seq, c), (2, Default::default()));
+    }
+
 
     #[test]
     fn hold_keeps_the_nominal_posture() {

@@ -150,6 +150,8 @@ impl Logger {
                 self.counts.refused += 1;
                 return;
             }
+            // The lockstep clock's machinery, no data.
+            crate::inbox::Received::Barrier(_) => return,
             crate::inbox::Received::Dropped => {
                 self.counts.dropped += 1;
                 return;
@@ -189,7 +191,9 @@ impl Logger {
             proto::Message::SensingState(s) => rec.sensing(s),
             proto::Message::PlannerStatus(s) => rec.status(s)?,
             // Joint targets and leg commands are counted; the plots show their effects.
-            proto::Message::JointTargets(_) | proto::Message::LegCommands(_) => {}
+            proto::Message::JointTargets(_)
+            | proto::Message::LegCommands(_)
+            | proto::Message::Barrier(_) => {}
         }
         Ok(())
     }

@@ -57,9 +57,7 @@ async fn distributed_lockstep_matches_the_direct_loop() {
         &c,
         &terrain,
         seconds,
-        Clock::Lockstep {
-            max_wait: Duration::from_millis(500),
-        },
+        Clock::lockstep(Duration::from_millis(500)),
         Some(Logger::new(robot.clone(), Some(recorder))),
         &None,
         240,
@@ -184,7 +182,7 @@ async fn a_planner_that_starts_late_costs_no_tick() {
                 &c,
                 &terrain,
                 1.0,
-                Clock::Lockstep { max_wait },
+                Clock::lockstep(max_wait),
                 &Interrupt::new(),
                 &None,
             )
@@ -218,8 +216,8 @@ async fn a_planner_that_starts_late_costs_no_tick() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn dropped_joint_targets_cost_one_missed_tick_each() {
     // 5% of leg control's joint targets dropped by the seeded fault layer: each lost answer is
-    // one tick on the last targets (found at once when the next answer arrives, after the wait
-    // bound when that one is lost too), counted, and the run goes on.
+    // one tick on the last targets (known lost at once when the next answer arrives, after a
+    // barrier's round trip when that one is lost too), counted, and the run goes on.
     let c = Config::default();
     let terrain = Terrain::with_step(c.terrain.ground_size_m, 0.5, 0.08, 2.0);
     let faults = hwlv_services::faults::Faults::from_toml(
@@ -232,9 +230,7 @@ async fn dropped_joint_targets_cost_one_missed_tick_each() {
         &c,
         &terrain,
         2.0,
-        Clock::Lockstep {
-            max_wait: Duration::from_millis(50),
-        },
+        Clock::lockstep(Duration::from_millis(50)),
         None,
         &faults,
         120,
@@ -253,5 +249,121 @@ async fn dropped_joint_targets_cost_one_missed_tick_each() {
     eprintln!(
         "5% joint targets dropped: {} of 2000 ticks missed, {count:?}, {:.2} s wall",
         report.missed_ticks, report.wall_time_s
+    );
+}
+
+/// The robot starts as `hwlv climb` starts it: front wheels 0.3 m before the face.
+fn climb_terrain(c: &Config, height: f64) -> Terrain {
+    let model = hwlv_sim::RobotModel::from_config(c);
+    let front = model.nominal_ankles()[0].x + model.wheel_radius_m;
+    Terrain::with_step(c.terrain.ground_size_m, front + 0.3, height, 2.0)
+}
+
+fn drop_on(stream: &str, p: f64, seed: u64) -> hwlv_services::distributed::FaultLayer {
+    let text = format!("seed = {seed}\n[[rule]]\nstream = \"{stream}\"\ndrop = {p}\n");
+    Some(std::sync::Arc::new(
+        hwlv_services::faults::Faults::from_toml(&text, "test").unwrap(),
+    ))
+}
+
+/// RELIABILITY.md, test 1: a fifth of the messages of one stream lost at random, each stream in
+/// turn, and the 0.16 m climb (twice the wheel diameter) still succeeds in lockstep, judged on
+/// ground truth. A lost reading or lost targets cost their tick (the plant keeps its last
+/// targets), lost commands are held by leg control, a lost status costs nothing; a lockstep
+/// barrier finds every loss in one round trip, so the run stays fast.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_fifth_of_each_stream_dropped_in_turn_and_the_robot_still_climbs() {
+    let c = Config::default();
+    let terrain = climb_terrain(&c, 0.16);
+    let mut rows = Vec::new();
+    for (stream, missed_per_drop) in [
+        ("plant/sensors", 1),
+        ("control/joint_targets", 1),
+        ("planner/leg_commands", 0),
+        ("planner/status", 0),
+    ] {
+        let faults = drop_on(stream, 0.2, 11);
+        let (r, _) = in_process(
+            &c,
+            &terrain,
+            200.0,
+            Clock::lockstep(Duration::from_millis(500)),
+            None,
+            &faults,
+            1200,
+        )
+        .await;
+        assert_eq!(r.failure(true), None, "{stream}: {:?}", r.phases);
+        assert_eq!(r.legs_climbed, 4, "{stream}");
+        let (s, count) = r.faults[0];
+        assert_eq!(s.suffix(), stream);
+        // About a fifth of what the stream carried (status: on change and at 50 Hz).
+        let sent = if stream == "planner/status" {
+            r.ticks / 20
+        } else {
+            r.ticks
+        };
+        let share = count.dropped as f64 / sent as f64;
+        assert!((0.17..0.24).contains(&share), "{stream}: {count:?} of {sent}");
+        // Each lost reading or lost targets is one missed tick (a few dropped while the plant
+        // waited for its first answer are not ticks); nothing else misses one.
+        let expected = missed_per_drop * count.dropped;
+        assert!(
+            r.missed_ticks <= expected && r.missed_ticks + 5 >= expected,
+            "{stream}: {} missed ticks for {count:?}",
+            r.missed_ticks
+        );
+        // On ground truth: the margin on three legs, no fall, the links clear of the terrain.
+        let m = r.metrics;
+        let mos = m.min_mos_m.unwrap();
+        assert!(mos >= c.planner.min_mos_m, "{stream}: MoS {mos}");
+        assert!(m.min_chassis_z_m > 0.25, "{stream}: chassis down to {m:?}");
+        assert!(m.non_wheel_contact_ticks * 50 < r.ticks, "{stream}: {m:?}");
+        rows.push(format!(
+            "| 20% of {stream} | {} dropped | {} missed ticks | {} barriers | MoS {mos:.3} m | \
+             {:.1} s sim in {:.1} s wall |",
+            count.dropped, r.missed_ticks, r.barriers, r.sim_time_s, r.wall_time_s
+        ));
+    }
+    eprintln!("{}", rows.join("\n"));
+}
+
+/// A lockstep run with faults is reproducible: the same fault file, the same run, tick for
+/// tick, however late the answers come (barriers sent differ from run to run; outcomes do not).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_lockstep_run_with_faults_is_the_same_every_time() {
+    let c = Config::default();
+    let terrain = Terrain::with_step(c.terrain.ground_size_m, 0.5, 0.08, 2.0);
+    let faults = || drop_on("*", 0.2, 5);
+    let mut runs = Vec::new();
+    for _ in 0..2 {
+        let (r, _) = in_process(
+            &c,
+            &terrain,
+            8.0,
+            Clock::lockstep(Duration::from_millis(500)),
+            None,
+            &faults(),
+            300,
+        )
+        .await;
+        runs.push(r);
+    }
+    let phases = |r: &hwlv_services::distributed::RunReport| -> Vec<(u64, String)> {
+        r.phases
+            .iter()
+            .map(|p| ((p.t_s * 1e3).round() as u64, p.event.clone()))
+            .collect()
+    };
+    let (a, b) = (&runs[0], &runs[1]);
+    assert!(a.phases.len() >= 3, "{:?}", a.phases);
+    assert!(a.missed_ticks > 1000, "{}", a.missed_ticks);
+    assert_eq!(phases(a), phases(b));
+    assert_eq!(a.missed_ticks, b.missed_ticks);
+    assert_eq!(a.metrics, b.metrics, "the same ground truth");
+    assert_eq!(a.faults, b.faults);
+    eprintln!(
+        "20% of every stream dropped, twice: {} missed ticks each, {} and {} barriers",
+        a.missed_ticks, a.barriers, b.barriers
     );
 }

@@ -10,7 +10,8 @@ fn every_f64_field_refuses_nan_and_infinities_naming_the_field() {
         let bytes = encode(&msg);
         let (decoded, trace) = decode_traced(&bytes);
         assert_eq!(decoded.as_ref(), Ok(&msg));
-        assert!(!trace.is_empty());
+        // Every kind has f64 fields but the barrier, a header alone.
+        assert_eq!(trace.is_empty(), msg.kind() == MessageKind::Barrier);
         let prefix = format!("{}.", msg.kind());
         for &(at, field) in &trace {
             assert!(field.starts_with(&prefix), "{field} in a {}", msg.kind());

@@ -181,6 +181,10 @@ pub fn golden_examples() -> Vec<Message> {
         sensing_state().into(),
         leg_commands().into(),
         planner_status().into(),
+        Barrier {
+            header: Header::new(robot(), 17, 1_234_000_000),
+        }
+        .into(),
     ]
 }
 

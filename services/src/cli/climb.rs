@@ -82,6 +82,10 @@ pub struct Scenario {
     /// Bound on the plant's wait for each tick's joint targets, ms.
     #[arg(long, default_value_t = 500)]
     pub max_wait_ms: u64,
+    /// In lockstep, how long the plant waits for an answer before it sends a barrier round the
+    /// loop (a lost answer is then known lost in one round trip), ms.
+    #[arg(long, value_name = "MS", default_value_t = 2.0)]
+    pub barrier_ms: f64,
     /// Who sets the pace: `lockstep` (each tick waits for its joint targets; deterministic) or
     /// `realtime` (the plant steps at wall-clock pace with the newest targets it has).
     #[arg(long, value_enum, default_value_t = ClockArg::Lockstep)]
@@ -99,18 +103,28 @@ pub enum ClockArg {
     Realtime,
 }
 
-impl ClockArg {
-    pub fn clock(self, max_wait_ms: u64) -> Clock {
-        match self {
+impl Scenario {
+    /// The plant's clock of `--clock`, `--max-wait-ms` and `--barrier-ms`.
+    pub fn pace(&self) -> Result<Clock, CliError> {
+        let max = self.max_wait_ms as f64;
+        if self.max_wait_ms == 0 {
+            return Err(bad_input(anyhow::anyhow!("--max-wait-ms must be at least 1")));
+        }
+        if !(self.barrier_ms.is_finite() && self.barrier_ms > 0.0 && self.barrier_ms <= max) {
+            return Err(bad_input(anyhow::anyhow!(
+                "--barrier-ms must be in (0, --max-wait-ms = {max}], got {}",
+                self.barrier_ms
+            )));
+        }
+        Ok(match self.clock {
             ClockArg::Lockstep => Clock::Lockstep {
-                max_wait: Duration::from_millis(max_wait_ms),
+                max_wait: Duration::from_millis(self.max_wait_ms),
+                barrier_after: Duration::from_secs_f64(self.barrier_ms * 1e-3),
             },
             ClockArg::Realtime => Clock::Realtime,
-        }
+        })
     }
-}
 
-impl Scenario {
     /// The fault layer of `--faults`, or none.
     pub fn fault_layer(&self) -> Result<FaultLayer, CliError> {
         self.faults
@@ -180,6 +194,7 @@ pub fn run(cli: &Cli, args: &ClimbArgs, out: &mut dyn Write) -> Result<(), CliEr
     let sc = &args.scenario;
     let terrain = sc.terrain(&config)?;
     let faults = sc.fault_layer()?;
+    let pace = sc.pace()?;
     if args.direct {
         if faults.is_some() {
             return Err(bad_input(anyhow::anyhow!(
@@ -218,7 +233,7 @@ pub fn run(cli: &Cli, args: &ClimbArgs, out: &mut dyn Write) -> Result<(), CliEr
             &config,
             &terrain,
             sc.seconds,
-            sc.clock.clock(sc.max_wait_ms),
+            pace,
             logger,
             &interrupt,
             &faults,
@@ -281,6 +296,7 @@ pub fn print_report(
                 "clock": clock.map_or("direct".to_string(), |c| format!("{c:?}").to_lowercase()),
                 "ticks": report.ticks,
                 "missed_ticks": report.missed_ticks,
+                "barriers": report.barriers,
                 "interrupted": report.interrupted,
                 "faults": report
                     .faults
@@ -307,12 +323,14 @@ pub fn print_report(
             |x: Option<f64>, unit: &str| x.map_or("-".to_string(), |v| format!("{v:.3}{unit}"));
         writeln!(
             out,
-            "{} legs climbed; {:.1} s simulated in {:.1} s wall ({:.2}× real time), {} missed ticks.",
+            "{} legs climbed; {:.1} s simulated in {:.1} s wall ({:.2}× real time), {} missed ticks, \
+             {} barriers sent.",
             report.legs_climbed,
             report.sim_time_s,
             report.wall_time_s,
             report.sim_time_s / report.wall_time_s.max(1e-9),
-            report.missed_ticks
+            report.missed_ticks,
+            report.barriers
         )?;
         for (stream, c) in &report.faults {
             writeln!(

@@ -140,6 +140,7 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
         _ => None,
     };
     let faults = args.scenario.fault_layer()?;
+    let pace = args.scenario.pace()?;
     let rt = runtime()?;
     rt.block_on(async {
         let session = zenoh::open(zc)
@@ -157,7 +158,7 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
                     &config,
                     terrain,
                     sc.seconds,
-                    sc.clock.clock(sc.max_wait_ms),
+                    pace,
                     &interrupt,
                     &faults,
                 )
