@@ -20,9 +20,10 @@ pub use error::DecodeError;
 
 use crate::keys::RobotId;
 use crate::messages::{
-    truncate_to_char_boundary, Barrier, Contact, GroundTruth, Header, Imu, JointTargets, LegCommand,
-    LegCommands, LegId, LegJointTarget, LegReading, LegSensing, LegTruth, Message, MessageKind,
-    Phase, PlannerStatus, Pose, SensingState, SensorReadings, WheelCommand, MAX_EVENT_BYTES,
+    truncate_to_char_boundary, Barrier, Contact, GroundTruth, Header, Imu, JointTargets,
+    LegCommand, LegCommands, LegId, LegJointTarget, LegReading, LegSensing, LegTruth, Message,
+    MessageKind, Phase, PlannerStatus, Pose, SensingState, SensorReadings, WheelCommand,
+    MAX_EVENT_BYTES,
 };
 use fields as f;
 use wire::{Reader, Writer};
@@ -222,6 +223,7 @@ fn put_sensor_readings(w: &mut Writer<'_>, m: &SensorReadings) {
     w.f64(m.imu.pitch_rad);
     w.f64(m.imu.roll_rate_rad_s);
     w.f64(m.imu.pitch_rate_rad_s);
+    w.bool(m.drives_holding);
 }
 
 fn get_sensor_readings(r: &mut Reader<'_>, header: Header) -> Result<SensorReadings, DecodeError> {
@@ -242,7 +244,12 @@ fn get_sensor_readings(r: &mut Reader<'_>, header: Header) -> Result<SensorReadi
         roll_rate_rad_s: r.f64(n::IMU_ROLL_RATE_RAD_S)?,
         pitch_rate_rad_s: r.f64(n::IMU_PITCH_RATE_RAD_S)?,
     };
-    Ok(SensorReadings { header, legs, imu })
+    Ok(SensorReadings {
+        header,
+        legs,
+        imu,
+        drives_holding: r.bool(n::DRIVES_HOLDING)?,
+    })
 }
 
 // ---------------------------------------------------------------- ground truth
@@ -370,6 +377,7 @@ fn put_sensing_state(w: &mut Writer<'_>, m: &SensingState) {
     w.f64(m.roll_rad);
     w.f64(m.pitch_rad);
     w.u64(m.source_seq);
+    w.bool(m.drives_holding);
 }
 
 fn get_sensing_state(r: &mut Reader<'_>, header: Header) -> Result<SensingState, DecodeError> {
@@ -392,6 +400,7 @@ fn get_sensing_state(r: &mut Reader<'_>, header: Header) -> Result<SensingState,
         roll_rad: r.f64(n::ROLL_RAD)?,
         pitch_rad: r.f64(n::PITCH_RAD)?,
         source_seq: r.u64(n::SOURCE_SEQ)?,
+        drives_holding: r.bool(n::DRIVES_HOLDING)?,
     })
 }
 

@@ -243,6 +243,10 @@ pub struct SensorReadings {
     pub legs: [LegReading; 4],
     /// Chassis IMU.
     pub imu: Imu,
+    /// The drives' watchdog: no joint targets came for `servo.watchdog_s`, so every servo holds
+    /// its last position target (no feed-forward) and every wheel is braked, until targets come
+    /// again. A status bit of the drives, as a real robot's motor controllers report it.
+    pub drives_holding: bool,
 }
 
 /// A rigid-body pose in {W}.
@@ -379,6 +383,8 @@ pub struct SensingState {
     pub pitch_rad: f64,
     /// `header.seq` of the [`SensorReadings`] this state was computed from.
     pub source_seq: u64,
+    /// The drives hold on their watchdog ([`SensorReadings::drives_holding`]).
+    pub drives_holding: bool,
 }
 
 /// Planner → leg control: what one leg does this tick.

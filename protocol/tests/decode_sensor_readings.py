@@ -39,6 +39,7 @@ def main() -> int:
             line(f"legs[{i}].{field}", *(value if isinstance(value, list) else [value]))
     for field, value in msg["imu"].items():
         line(f"imu.{field}", value)
+    line("drives_holding", msg["drives_holding"])
 
     # The recipe must also refuse what the Rust decoder refuses.
     for broken in (frame[:-1], frame + b"\0", frame[:4] + b"\x04" + frame[5:]):

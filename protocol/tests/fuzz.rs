@@ -81,8 +81,13 @@ fn sensor_readings() -> BoxedStrategy<SensorReadings> {
         roll_rate_rad_s: v[2],
         pitch_rate_rad_s: v[3],
     });
-    (header(), prop::array::uniform4(leg), imu)
-        .prop_map(|(header, legs, imu)| SensorReadings { header, legs, imu })
+    (header(), prop::array::uniform4(leg), imu, any::<bool>())
+        .prop_map(|(header, legs, imu, drives_holding)| SensorReadings {
+            header,
+            legs,
+            imu,
+            drives_holding,
+        })
         .boxed()
 }
 
@@ -161,15 +166,17 @@ fn sensing_state() -> BoxedStrategy<SensingState> {
         finite(),
         finite(),
         any::<u64>(),
+        any::<bool>(),
     )
         .prop_map(
-            |(header, legs, cop_m, roll_rad, pitch_rad, source_seq)| SensingState {
+            |(header, legs, cop_m, roll_rad, pitch_rad, source_seq, drives_holding)| SensingState {
                 header,
                 legs,
                 cop_m,
                 roll_rad,
                 pitch_rad,
                 source_seq,
+                drives_holding,
             },
         )
         .boxed()

@@ -42,6 +42,9 @@ fn expected_lines(m: &SensorReadings) -> Vec<(String, Vec<String>)> {
     ] {
         out.push((format!("imu.{name}"), floats(&[value])));
     }
+    // Python prints a bool as True or False.
+    let holding = if m.drives_holding { "True" } else { "False" };
+    out.push(("drives_holding".to_owned(), vec![holding.to_owned()]));
     out
 }
 

@@ -345,6 +345,7 @@ pub fn example_sensor_readings(config: &Config) -> Result<proto::Message, proto:
             roll_rate_rad_s: 0.0,
             pitch_rate_rad_s: 0.0,
         },
+        drives_holding: false,
     }))
 }
 

@@ -557,13 +557,14 @@ impl LockstepWait<'_> {
     /// targets lost on the way) is known lost in one round trip, not after the bound. Past
     /// `max_wait` (a service gone) or once it is known lost, the last targets stay and the
     /// tick counts as missed. Which ticks are missed depends only on which messages were lost.
+    /// Returns whether the targets came.
     async fn targets(
         &mut self,
         source_ns: u64,
         newest_ns: u64,
         last: &mut [proto::LegJointTarget; 4],
         missed: &mut u64,
-    ) -> anyhow::Result<()> {
+    ) -> anyhow::Result<bool> {
         let start = tokio::time::Instant::now();
         let deadline = start + self.max_wait;
         let mut barrier_at = start + self.barrier_after;
@@ -575,7 +576,11 @@ impl LockstepWait<'_> {
             }
             if now >= barrier_at {
                 let header = proto::Header::new(self.robot.clone(), *self.barriers, newest_ns);
-                put(self.sensors_out, &proto::Message::Barrier(proto::Barrier { header })).await?;
+                put(
+                    self.sensors_out,
+                    &proto::Message::Barrier(proto::Barrier { header }),
+                )
+                .await?;
                 *self.barriers += 1;
                 barrier_at = now + self.barrier_after;
             }
@@ -595,11 +600,16 @@ impl LockstepWait<'_> {
                 Err(_) => Answer::NotYet,
             };
         }
-        match answer {
-            Answer::Found(legs) => *last = legs,
-            _ => *missed += 1,
-        }
-        Ok(())
+        Ok(match answer {
+            Answer::Found(legs) => {
+                *last = legs;
+                true
+            }
+            _ => {
+                *missed += 1;
+                false
+            }
+        })
     }
 }
 
@@ -729,6 +739,8 @@ pub async fn run_plant(
         }
     };
     let mut last = first.legs;
+    let mut fresh = true;
+    plant.arm_watchdog();
     let wall = Instant::now();
     let dt = config.sim.time_step_s;
     let steps = (seconds / dt).round() as u64;
@@ -760,31 +772,37 @@ pub async fn run_plant(
                         max_wait,
                         barrier_after,
                     };
-                    wait.targets(
-                        source_ns,
-                        previous_reading_ns,
-                        &mut last,
-                        &mut report.missed_ticks,
-                    )
-                    .await?;
+                    fresh = wait
+                        .targets(
+                            source_ns,
+                            previous_reading_ns,
+                            &mut last,
+                            &mut report.missed_ticks,
+                        )
+                        .await?;
                 }
             }
         }
         if clock == Clock::Realtime {
             pace.tick().await;
             // The newest targets that have arrived.
+            fresh = false;
             while let Ok(bytes) = rx_t.try_recv() {
                 let m = inbox.fresh(proto::Stream::JointTargets, &bytes);
                 if let Some(proto::Message::JointTargets(t)) = m {
                     newest_source_ns = t.header.sim_time_ns;
                     last = t.legs;
+                    fresh = true;
                 }
             }
             if newest_source_ns != previous_reading_ns {
                 report.missed_ticks += 1;
             }
         }
-        plant.set_targets(&last);
+        // Without new targets the servos keep the last ones, until the drives' watchdog holds.
+        if fresh {
+            plant.set_targets(&last);
+        }
         plant.step();
         report.ticks += 1;
         let mut readings = plant.sensors();

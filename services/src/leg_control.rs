@@ -156,10 +156,7 @@ impl BarrierJoin {
         } else {
             b
         };
-        if self
-            .passed_ns
-            .is_some_and(|t| t >= both.header.sim_time_ns)
-        {
+        if self.passed_ns.is_some_and(|t| t >= both.header.sim_time_ns) {
             return None;
         }
         self.passed_ns = Some(both.header.sim_time_ns);
@@ -552,6 +549,7 @@ mod tests {
             roll_rad: 0.0,
             pitch_rad: 0.0,
             source_seq: 1,
+            drives_holding: false,
         }
     }
 
@@ -671,7 +669,6 @@ mod tests {
         let (s, c) = p.answerable().unwrap();
         assert_eq!((s.header.seq, c), (2, Default::default()));
     }
-
 
     #[test]
     fn hold_keeps_the_nominal_posture() {

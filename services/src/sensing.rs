@@ -112,6 +112,7 @@ impl Sensing {
             roll_rad: roll,
             pitch_rad: pitch,
             source_seq: r.header.seq,
+            drives_holding: r.drives_holding,
         }
     }
 }
@@ -144,6 +145,7 @@ mod tests {
             header: proto::Header::new(proto::RobotId::new("t").unwrap(), t_ns / 1_000_000, t_ns),
             legs,
             imu: proto::Imu::default(),
+            drives_holding: false,
         }
     }
 

@@ -131,6 +131,7 @@ pub struct ServoConfig {
     pub wheel_kd_nm_s_per_rad: f64,
     pub wheel_max_torque_nm: f64,
     pub out_of_range: OutOfRange,
+    pub watchdog_s: f64,
 }
 
 /// What the servos do with a target beyond the joint limits.
@@ -628,6 +629,7 @@ impl Validator<'_> {
             ("servo.knee_max_torque_nm", sv.knee_max_torque_nm),
             ("servo.wheel_kp_nm_per_rad", sv.wheel_kp_nm_per_rad),
             ("servo.wheel_max_torque_nm", sv.wheel_max_torque_nm),
+            ("servo.watchdog_s", sv.watchdog_s),
         ] {
             self.positive(key, v)?;
         }

@@ -152,6 +152,11 @@ pub struct Plant {
     counts: TargetCounts,
     /// The torques the servos asked for in the last step (θ1, θ2, θ3, wheel), after the limits.
     torques: [[f64; 4]; 4],
+    /// Sim time since the last joint targets, s; whether the drives' watchdog is armed, and
+    /// whether it holds.
+    since_targets_s: f64,
+    watchdog_armed: bool,
+    holding: bool,
 }
 
 fn v32(v: &Vector3<f64>) -> Vector {
@@ -481,6 +486,9 @@ impl Plant {
             tick: 0,
             counts: TargetCounts::default(),
             torques: [[0.0; 4]; 4],
+            since_targets_s: 0.0,
+            watchdog_armed: false,
+            holding: false,
         };
         plant.configure_springs();
         Ok(plant)
@@ -543,6 +551,8 @@ impl Plant {
     /// Sets every joint's servo target. Non-finite targets are refused (the servo keeps its
     /// last target); targets beyond the joint limits are clamped or refused as the config says.
     pub fn set_targets(&mut self, targets: &[proto::LegJointTarget; 4]) {
+        self.since_targets_s = 0.0;
+        self.holding = false;
         for leg in LegId::ALL {
             let t = &targets[leg.index()];
             let limits = self.model.leg(leg).limits;
@@ -585,6 +595,38 @@ impl Plant {
                 }
             }
         }
+    }
+
+    /// The drives' watchdog, once per step: past `servo.watchdog_s` without joint targets
+    /// ([`Plant::set_targets`]), every servo holds its last position target without
+    /// feed-forward and every wheel brakes where it is; the next targets release it.
+    fn watchdog(&mut self) {
+        if !self.watchdog_armed {
+            return;
+        }
+        if self.since_targets_s >= self.config.servo.watchdog_s && !self.holding {
+            self.holding = true;
+            for servo in &mut self.servos {
+                servo.velocity_rad_s = [0.0; 3];
+                if !matches!(servo.wheel, proto::WheelCommand::Brake) {
+                    servo.wheel = proto::WheelCommand::Brake;
+                    servo.wheel_target_rad = f64::NAN;
+                }
+            }
+        }
+        self.since_targets_s += self.config.sim.time_step_s;
+    }
+
+    /// Arms the drives' watchdog (the plant service does, whose targets come over a network; a
+    /// loop that sets targets every step, or a test that sets them once, needs none).
+    pub fn arm_watchdog(&mut self) {
+        self.watchdog_armed = true;
+        self.since_targets_s = 0.0;
+    }
+
+    /// Whether the drives' watchdog holds (no joint targets for `servo.watchdog_s`).
+    pub fn drives_holding(&self) -> bool {
+        self.holding
     }
 
     /// Joint coordinate `i` (spatial index) of a multibody joint, and its rate.
@@ -746,6 +788,7 @@ impl Plant {
 
     /// Advances the simulation by one time step.
     pub fn step(&mut self) {
+        self.watchdog();
         self.apply_servos();
         self.pipeline.step(
             self.gravity,
@@ -827,6 +870,7 @@ impl Plant {
             header: self.header(),
             legs,
             imu,
+            drives_holding: self.holding,
         }
     }
 

@@ -304,7 +304,10 @@ async fn a_fifth_of_each_stream_dropped_in_turn_and_the_robot_still_climbs() {
             r.ticks
         };
         let share = count.dropped as f64 / sent as f64;
-        assert!((0.17..0.24).contains(&share), "{stream}: {count:?} of {sent}");
+        assert!(
+            (0.17..0.24).contains(&share),
+            "{stream}: {count:?} of {sent}"
+        );
         // Each lost reading or lost targets is one missed tick (a few dropped while the plant
         // waited for its first answer are not ticks); nothing else misses one.
         let expected = missed_per_drop * count.dropped;
@@ -365,5 +368,87 @@ async fn a_lockstep_run_with_faults_is_the_same_every_time() {
     eprintln!(
         "20% of every stream dropped, twice: {} missed ticks each, {} and {} barriers",
         a.missed_ticks, a.barriers, b.barriers
+    );
+}
+
+/// RELIABILITY.md, test 2: the joint targets cut for 300 ms of sim time in the middle of the
+/// first single-leg climb. The drives' watchdog holds the servos and brakes the wheels after
+/// `servo.watchdog_s`, the planner sees it in the readings and holds safely with its clock
+/// stopped, and resumes the climb where it stopped when targets arrive again; the climb then
+/// succeeds, judged on ground truth.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_outage_of_joint_targets_mid_lift_holds_safely_then_the_climb_succeeds() {
+    use hwlv_protocol::Phase;
+    let c = Config::default();
+    let terrain = climb_terrain(&c, 0.12);
+    // Where the first lift climbs, from the direct loop of the same cores.
+    let direct = run_direct(&c, &terrain, 40.0, 0.0).unwrap().report;
+    let climb = direct
+        .phases
+        .iter()
+        .find(|p| p.phase == Phase::Climbing)
+        .expect("a climb in the first 40 s")
+        .clone();
+    let end = direct
+        .phases
+        .iter()
+        .find(|p| p.phase == Phase::EndOfStep && p.leg == climb.leg)
+        .expect("its end of step");
+    let start = ((climb.t_s + end.t_s) / 2.0 * 1e3).round() / 1e3;
+    let text = format!(
+        "seed = 1\n[[rule]]\nstream = \"control/joint_targets\"\noutages = [[{start}, 0.3]]\n"
+    );
+    let faults = Some(std::sync::Arc::new(
+        hwlv_services::faults::Faults::from_toml(&text, "test").unwrap(),
+    ));
+    let (r, _) = in_process(
+        &c,
+        &terrain,
+        200.0,
+        Clock::lockstep(Duration::from_millis(500)),
+        None,
+        &faults,
+        1200,
+    )
+    .await;
+    assert_eq!(r.failure(true), None, "{:?}", r.phases);
+    assert_eq!(r.legs_climbed, 4);
+    // Every target of the 300 ms lost, each its tick on the last targets.
+    let (_, count) = r.faults[0];
+    assert!((299..=301).contains(&count.dropped), "{count:?}");
+    assert_eq!(r.missed_ticks, count.dropped);
+    // The hold: entered one watchdog time into the outage, with the climbing leg lifted, and
+    // left when targets came again, the climb resumed.
+    let hold = r
+        .phases
+        .iter()
+        .position(|p| p.phase == Phase::SafeHold)
+        .expect("a safe hold");
+    let (held, resumed) = (&r.phases[hold], &r.phases[hold + 1]);
+    assert_eq!(held.leg, climb.leg);
+    assert!(held.event.contains("climbing suspended"), "{}", held.event);
+    let entered = held.t_s - start;
+    assert!(
+        entered >= c.servo.watchdog_s && entered < c.servo.watchdog_s + 0.005,
+        "held {entered} s into the outage"
+    );
+    assert_eq!(resumed.phase, Phase::Climbing, "{resumed:?}");
+    assert!(resumed.event.contains("resumed"), "{}", resumed.event);
+    let held_s = resumed.t_s - held.t_s;
+    assert!(
+        (0.3 - c.servo.watchdog_s..0.3 - c.servo.watchdog_s + 0.005).contains(&held_s),
+        "held {held_s} s"
+    );
+    // Ground truth: the margin on three legs (the held stance included), no fall.
+    let m = r.metrics;
+    let mos = m.min_mos_m.unwrap();
+    assert!(mos >= c.planner.min_mos_m, "MoS {mos}");
+    assert!(m.min_chassis_z_m > 0.25, "{m:?}");
+    assert!(m.non_wheel_contact_ticks * 50 < r.ticks, "{m:?}");
+    eprintln!(
+        "| 300 ms outage of control/joint_targets at {start} s ({:?} climbing) | {} dropped | \
+         {} missed ticks | held {held_s:.3} s from {:.3} s | MoS {mos:.3} m | {:.1} s sim in \
+         {:.1} s wall |",
+        climb.leg, count.dropped, r.missed_ticks, held.t_s, r.sim_time_s, r.wall_time_s
     );
 }

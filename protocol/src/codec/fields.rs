@@ -65,6 +65,7 @@ pub(crate) mod sensor_readings {
     pub(crate) const IMU_PITCH_RAD: &str = "sensor_readings.imu.pitch_rad";
     pub(crate) const IMU_ROLL_RATE_RAD_S: &str = "sensor_readings.imu.roll_rate_rad_s";
     pub(crate) const IMU_PITCH_RATE_RAD_S: &str = "sensor_readings.imu.pitch_rate_rad_s";
+    pub(crate) const DRIVES_HOLDING: &str = "sensor_readings.drives_holding";
 }
 
 pub(crate) mod ground_truth {
@@ -104,6 +105,7 @@ pub(crate) mod sensing_state {
     pub(crate) const ROLL_RAD: &str = "sensing_state.roll_rad";
     pub(crate) const PITCH_RAD: &str = "sensing_state.pitch_rad";
     pub(crate) const SOURCE_SEQ: &str = "sensing_state.source_seq";
+    pub(crate) const DRIVES_HOLDING: &str = "sensing_state.drives_holding";
 }
 
 pub(crate) mod leg_commands {

@@ -78,7 +78,7 @@ fn length_field_counts_bytes_after_prefix() {
 
 #[test]
 fn sensor_readings_size_is_fixed() {
-    // prefix 12 + robot (1 + 7) + seq 8 + time 8 + 4 legs × 80 + IMU 32.
+    // prefix 12 + robot (1 + 7) + seq 8 + time 8 + 4 legs × 80 + IMU 32 + drives_holding 1.
     let bytes = encode(&examples::sensor_readings().into());
-    assert_eq!(bytes.len(), 12 + 8 + 16 + 320 + 32);
+    assert_eq!(bytes.len(), 12 + 8 + 16 + 320 + 32 + 1);
 }

@@ -54,6 +54,7 @@ pub fn sensor_readings() -> SensorReadings {
             roll_rate_rad_s: 0.5,
             pitch_rate_rad_s: -1e-5,
         },
+        drives_holding: false,
     }
 }
 
@@ -130,6 +131,7 @@ pub fn sensing_state() -> SensingState {
         roll_rad: 0.0125,
         pitch_rad: -0.03125,
         source_seq: 42,
+        drives_holding: true,
     }
 }
 

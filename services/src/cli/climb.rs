@@ -108,7 +108,9 @@ impl Scenario {
     pub fn pace(&self) -> Result<Clock, CliError> {
         let max = self.max_wait_ms as f64;
         if self.max_wait_ms == 0 {
-            return Err(bad_input(anyhow::anyhow!("--max-wait-ms must be at least 1")));
+            return Err(bad_input(anyhow::anyhow!(
+                "--max-wait-ms must be at least 1"
+            )));
         }
         if !(self.barrier_ms.is_finite() && self.barrier_ms > 0.0 && self.barrier_ms <= max) {
             return Err(bad_input(anyhow::anyhow!(
@@ -230,13 +232,7 @@ pub fn run(cli: &Cli, args: &ClimbArgs, out: &mut dyn Write) -> Result<(), CliEr
     let (report, logged) = runtime()?.block_on(async {
         interrupt.on_signals()?;
         run_in_process(
-            &config,
-            &terrain,
-            sc.seconds,
-            pace,
-            logger,
-            &interrupt,
-            &faults,
+            &config, &terrain, sc.seconds, pace, logger, &interrupt, &faults,
         )
         .await
     })?;

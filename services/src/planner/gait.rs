@@ -116,6 +116,12 @@ pub struct GaitPlanner {
     /// How long each leg's step flag has been up while driving, s.
     flagged_s: [f64; 4],
     seq: u64,
+    /// A safe hold on the drives' watchdog: the phase it suspended and the sim time it began.
+    suspended: Option<(Phase, f64)>,
+    /// Sim time spent in safe holds, s: the planner's clock (`now`) stands still in them, so
+    /// every motion and wait resumes where it stopped.
+    paused_s: f64,
+    last_sim_s: f64,
 }
 
 impl GaitPlanner {
@@ -168,6 +174,9 @@ impl GaitPlanner {
             driven_m: 0.0,
             drive_start_travel_m: None,
             seq: 0,
+            suspended: None,
+            paused_s: 0.0,
+            last_sim_s: 0.0,
         })
     }
 
@@ -318,7 +327,13 @@ impl GaitPlanner {
 
     /// One planning step on the latest sensing state.
     pub fn step(&mut self, s: &proto::SensingState) -> (proto::LegCommands, proto::PlannerStatus) {
-        self.now = s.header.sim_time_ns as f64 * 1e-9;
+        let sim_s = s.header.sim_time_ns as f64 * 1e-9;
+        if self.suspended.is_some() {
+            self.paused_s += (sim_s - self.last_sim_s).max(0.0);
+        }
+        self.last_sim_s = sim_s;
+        self.now = sim_s - self.paused_s;
+        self.watch_drives(s, sim_s);
         let limit = self.config.planner.max_tilt_deg;
         let (roll, pitch) = (s.roll_rad.to_degrees(), s.pitch_rad.to_degrees());
         if self.phase != Phase::Failed && roll.abs().max(pitch.abs()) > limit {
@@ -329,6 +344,49 @@ impl GaitPlanner {
         }
         let cmds = self.commands(s);
         self.finish_step(s, cmds)
+    }
+
+    /// Enters a safe hold when the drives hold on their watchdog (joint targets stopped
+    /// arriving): the phase is suspended, every leg holds and every wheel brakes, and the
+    /// planner's clock stands still; when targets come again it resumes the phase where it
+    /// stopped, as if no time had passed.
+    fn watch_drives(&mut self, s: &proto::SensingState, sim_s: f64) {
+        if self.phase != Phase::SafeHold {
+            // Failed during the hold: nothing to resume.
+            self.suspended = None;
+        }
+        match (s.drives_holding, self.suspended) {
+            (true, None) if !matches!(self.phase, Phase::Failed | Phase::Done) => {
+                let note = format!(
+                    "the drives hold on their watchdog (no joint targets for servo.watchdog_s = \
+                     {} s): {} suspended, every leg held, wheels braked",
+                    self.config.servo.watchdog_s, self.phase
+                );
+                self.suspended = Some((self.phase, sim_s));
+                self.phase = Phase::SafeHold;
+                self.note_event(note);
+            }
+            (false, Some((phase, since))) => {
+                self.suspended = None;
+                self.phase = phase;
+                self.note_event(format!(
+                    "joint targets arrive again: {phase} resumed after {:.3} s of safe hold",
+                    sim_s - since
+                ));
+            }
+            _ => {}
+        }
+    }
+
+    /// An event of the current phase that does not change its state (a safe hold and its end).
+    fn note_event(&mut self, note: String) {
+        self.events.push(PhaseEvent {
+            t_s: self.now,
+            leg: self.lifted,
+            phase: self.phase,
+            note: note.clone(),
+        });
+        self.push_event(format!("{}: {note}", self.phase));
     }
 
     fn finish_step(
@@ -391,6 +449,9 @@ impl GaitPlanner {
             Phase::Touchdown => self.touchdown(s),
             Phase::Reloading => self.reloading(s),
             Phase::Failed => self.failed_hold(s),
+            Phase::SafeHold if self.suspended.is_some() => {
+                std::array::from_fn(|_| proto::LegCommand::Hold)
+            }
             Phase::Done | Phase::SafeHold => self.hold_all(),
             Phase::PostureAdjust => self.posture_adjust(s),
             Phase::Redistributing => self.moving_for_plan(s),
