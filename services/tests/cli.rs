@@ -278,6 +278,14 @@ fn climb_on_flat_ground_drives_on_reports_no_step_and_records_every_tick() {
         &["climb", "--direct", "--faults", good.to_str().unwrap()],
         &["--direct"],
     );
+    // The lockstep clock's bounds.
+    refused(&["climb", "--max-wait-ms", "0"], &["--max-wait-ms"]);
+    for b in ["0", "-1", "NaN", "600"] {
+        refused(
+            &["climb", &format!("--barrier-ms={b}"), "--no-file"],
+            &["--barrier-ms must be in (0, --max-wait-ms = 500]"],
+        );
+    }
 }
 
 /// Starts a climb recording to `rrd` and waits until about 2 MB are written.
