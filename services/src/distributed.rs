@@ -590,7 +590,11 @@ impl LockstepWait<'_> {
                     Received::Fresh(proto::Message::JointTargets(t)) => {
                         self.answers.offer(t, source_ns)
                     }
-                    Received::Barrier(b) => {
+                    // Only a barrier this plant sent, of readings it sent, settles anything: a
+                    // stray one (another peer's) must not end the waits of ticks to come.
+                    Received::Barrier(b)
+                        if b.header.seq < *self.barriers && b.header.sim_time_ns <= newest_ns =>
+                    {
                         self.answers.settle(b.header.sim_time_ns);
                         self.answers.before_wait(source_ns)
                     }
@@ -741,6 +745,8 @@ pub async fn run_plant(
     let mut last = first.legs;
     let mut fresh = true;
     plant.arm_watchdog();
+    let watchdog = Duration::from_secs_f64(config.servo.watchdog_s);
+    let mut last_targets_at = Instant::now();
     let wall = Instant::now();
     let dt = config.sim.time_step_s;
     let steps = (seconds / dt).round() as u64;
@@ -799,9 +805,15 @@ pub async fn run_plant(
                 report.missed_ticks += 1;
             }
         }
-        // Without new targets the servos keep the last ones, until the drives' watchdog holds.
-        if fresh {
+        // Without new targets the servos keep the last ones, until the drives' watchdog holds:
+        // in lockstep by sim time, in realtime by the wall clock (a plant catching up after a
+        // stall steps a burst of ticks without waiting for targets).
+        let recent = clock == Clock::Realtime && last_targets_at.elapsed() < watchdog;
+        if fresh || recent {
             plant.set_targets(&last);
+        }
+        if fresh {
+            last_targets_at = Instant::now();
         }
         plant.step();
         report.ticks += 1;

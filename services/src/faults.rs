@@ -1,8 +1,10 @@
 //! Fault injection between the services and zenoh: per stream, drop messages at random or in
 //! outages, send them twice, or corrupt a byte. Every decision is a function of the seed, the
-//! stream and the message's sequence number (no clock, no shared random state), so a lockstep
-//! run with faults is reproducible and the services of one run, in one process or in several,
-//! agree on it.
+//! stream and the sim time the message is about (no clock, no shared random state; sequence
+//! numbers would not do: how many messages a service sent while the others came up depends on
+//! timing), so a lockstep run with faults is reproducible and the services of one run, in one
+//! process or in several, agree on it. Messages of sim time 0 (the plant republishes its first
+//! reading until the loop answers) are told apart by their sequence numbers.
 //!
 //! The lockstep plant's barriers ([`proto::Barrier`]) pass untouched: they are the simulated
 //! clock's machinery, not the robot's messages, and stand for what a network simulator knows of
@@ -180,6 +182,12 @@ impl Faults {
         let i = stream_index(stream);
         let sf = &self.streams[i];
         let c = &self.counters;
+        // One message of a stream per sim time, but for the start-up republications.
+        let seq = if t_ns == 0 {
+            seq
+        } else {
+            mix(t_ns) ^ 0x7153_0000_0000_0000
+        };
         let out_of_service = sf.outages_ns.iter().any(|(a, b)| (*a..*b).contains(&t_ns));
         if out_of_service || self.uniform(i, seq, 1) < sf.drop {
             c.dropped[i].fetch_add(1, Ordering::Relaxed);

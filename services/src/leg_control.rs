@@ -49,7 +49,8 @@ pub struct LegControlCounts {
 /// commands before it: the legs hold, once the planner has answered that state (it is up).
 /// Commands come in the order of their states; once newer ones have arrived, those the oldest
 /// waiting state needs were lost, and that state is answered with the commands of the state
-/// answered before it (held, as a servo loop holds its last set-point when one is late; counted).
+/// answered before it (held, as a servo loop holds its last set-point when one is late; counted
+/// by [`CommandPairing::held`]).
 /// In lockstep a barrier that has come by both ways (from sensing, and through the planner)
 /// tells the same without newer commands: every command for the states up to its sim time has
 /// arrived or never will ([`CommandPairing::settle`]). Which states are answered with which
@@ -298,6 +299,20 @@ impl LegControl {
         for leg in LegId::ALL {
             let i = leg.index();
             let st = &mut legs[i];
+            if sensing.drives_holding {
+                // The drives hold on their watchdog (targets stopped reaching them): the leg
+                // stays where its last targets left it, wheel braked, and keeps its command and
+                // goal, to go on with them when the planner resumes it (a chassis shift resumed
+                // is not measured anew from where it stopped).
+                st.velocity_p = Vector3::zeros();
+                st.wheel_rad_s = 0.0;
+                out[i] = proto::LegJointTarget {
+                    position_rad: st.angles.into(),
+                    velocity_rad_s: [0.0; 3],
+                    wheel: proto::WheelCommand::Brake,
+                };
+                continue;
+            }
             let mut cmd = commands[i].clone();
             if !command_is_finite(&cmd) {
                 self.counts.refused += 1;
@@ -699,6 +714,46 @@ mod tests {
         let m = RobotModel::from_config(&c);
         let tips = lc.commanded_tips().unwrap();
         for (tip, nominal) in tips.iter().zip(m.nominal_ankles()) {
+            let moved = tip - nominal;
+            assert!(
+                (moved - Vector3::new(0.0, -0.05, 0.0)).norm() < 1e-6,
+                "{moved}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_chassis_shift_held_by_the_drives_watchdog_resumes_to_the_same_goal() {
+        let c = Config::default();
+        let mut lc = LegControl::new(&c);
+        let mut s = sensing(&c);
+        let shift = proto::LegCommand::ChassisShift {
+            delta_world_m: [0.0, 0.05, 0.0],
+            max_speed_m_s: 0.05,
+        };
+        let cmd: [proto::LegCommand; 4] = std::array::from_fn(|_| shift.clone());
+        let hold: [proto::LegCommand; 4] = Default::default();
+        for _ in 0..500 {
+            lc.step(&s, &cmd, 0.001);
+        }
+        let part = lc.commanded_tips().unwrap();
+        // On hold (the planner sends Hold meanwhile): nothing moves, the wheels brake.
+        s.drives_holding = true;
+        for _ in 0..300 {
+            let t = lc.step(&s, &hold, 0.001);
+            assert!(t
+                .legs
+                .iter()
+                .all(|l| l.velocity_rad_s == [0.0; 3] && l.wheel == proto::WheelCommand::Brake));
+        }
+        assert_eq!(lc.commanded_tips().unwrap(), part);
+        // Resumed: the same shift goes on to its goal, not a new one from where it stopped.
+        s.drives_holding = false;
+        for _ in 0..3000 {
+            lc.step(&s, &cmd, 0.001);
+        }
+        let m = RobotModel::from_config(&c);
+        for (tip, nominal) in lc.commanded_tips().unwrap().iter().zip(m.nominal_ankles()) {
             let moved = tip - nominal;
             assert!(
                 (moved - Vector3::new(0.0, -0.05, 0.0)).norm() < 1e-6,

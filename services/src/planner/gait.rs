@@ -33,6 +33,7 @@ fn free_leg_pressed(free: Option<LegId>) -> impl Fn(&proto::SensingState, f64) -
 /// One phase change, for the run's log.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PhaseEvent {
+    /// Sim time, s (not the planner's clock, which stands still in a safe hold).
     pub t_s: f64,
     pub leg: Option<LegId>,
     pub phase: Phase,
@@ -230,7 +231,7 @@ impl GaitPlanner {
         self.lowering_until = None;
         self.phase_t0 = self.now;
         self.events.push(PhaseEvent {
-            t_s: self.now,
+            t_s: self.last_sim_s,
             leg: self.lifted,
             phase,
             note: note.clone(),
@@ -328,7 +329,12 @@ impl GaitPlanner {
     /// One planning step on the latest sensing state.
     pub fn step(&mut self, s: &proto::SensingState) -> (proto::LegCommands, proto::PlannerStatus) {
         let sim_s = s.header.sim_time_ns as f64 * 1e-9;
-        if self.suspended.is_some() {
+        // In a hold, and since the last state when one begins (no states may have come while
+        // the drives went on hold: readings or states lost), the planner's clock stands still.
+        let holds = s.drives_holding
+            && self.suspended.is_none()
+            && !matches!(self.phase, Phase::Failed | Phase::Done);
+        if self.suspended.is_some() || holds {
             self.paused_s += (sim_s - self.last_sim_s).max(0.0);
         }
         self.last_sim_s = sim_s;
@@ -381,7 +387,7 @@ impl GaitPlanner {
     /// An event of the current phase that does not change its state (a safe hold and its end).
     fn note_event(&mut self, note: String) {
         self.events.push(PhaseEvent {
-            t_s: self.now,
+            t_s: self.last_sim_s,
             leg: self.lifted,
             phase: self.phase,
             note: note.clone(),
@@ -1359,7 +1365,7 @@ impl GaitPlanner {
             "touchdown of {leg}{how}: the step is {h:.3} m high"
         ));
         self.events.push(PhaseEvent {
-            t_s: self.now,
+            t_s: self.last_sim_s,
             leg: Some(leg),
             phase: Phase::Touchdown,
             note: format!("touchdown{how}, step {h:.3} m"),
