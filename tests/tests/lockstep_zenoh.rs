@@ -259,11 +259,45 @@ fn climb_terrain(c: &Config, height: f64) -> Terrain {
     Terrain::with_step(c.terrain.ground_size_m, front + 0.3, height, 2.0)
 }
 
-fn drop_on(stream: &str, p: f64, seed: u64) -> hwlv_services::distributed::FaultLayer {
-    let text = format!("seed = {seed}\n[[rule]]\nstream = \"{stream}\"\ndrop = {p}\n");
+fn fault_file(text: &str) -> hwlv_services::distributed::FaultLayer {
     Some(std::sync::Arc::new(
-        hwlv_services::faults::Faults::from_toml(&text, "test").unwrap(),
+        hwlv_services::faults::Faults::from_toml(text, "test").unwrap(),
     ))
+}
+
+fn drop_on(stream: &str, p: f64, seed: u64) -> hwlv_services::distributed::FaultLayer {
+    fault_file(&format!(
+        "seed = {seed}\n[[rule]]\nstream = \"{stream}\"\ndrop = {p}\n"
+    ))
+}
+
+/// A whole climb in lockstep (four services, no logger) under `faults`, which must succeed:
+/// all four legs on the step, and on ground truth the margin on three legs, no fall (the
+/// chassis never below 0.25 m), links on the terrain on under 2% of ticks. `what` names it.
+async fn climb_under(
+    c: &Config,
+    terrain: &Terrain,
+    faults: &hwlv_services::distributed::FaultLayer,
+    what: &str,
+) -> hwlv_services::distributed::RunReport {
+    let (r, _) = in_process(
+        c,
+        terrain,
+        200.0,
+        Clock::lockstep(Duration::from_millis(500)),
+        None,
+        faults,
+        1200,
+    )
+    .await;
+    assert_eq!(r.failure(true), None, "{what}: {:?}", r.phases);
+    assert_eq!(r.legs_climbed, 4, "{what}");
+    let m = r.metrics;
+    let mos = m.min_mos_m.unwrap();
+    assert!(mos >= c.planner.min_mos_m, "{what}: MoS {mos}");
+    assert!(m.min_chassis_z_m > 0.25, "{what}: chassis down to {m:?}");
+    assert!(m.non_wheel_contact_ticks * 50 < r.ticks, "{what}: {m:?}");
+    r
 }
 
 /// RELIABILITY.md, test 1: a fifth of the messages of one stream lost at random, each stream in
@@ -282,19 +316,7 @@ async fn a_fifth_of_each_stream_dropped_in_turn_and_the_robot_still_climbs() {
         ("planner/leg_commands", 0),
         ("planner/status", 0),
     ] {
-        let faults = drop_on(stream, 0.2, 11);
-        let (r, _) = in_process(
-            &c,
-            &terrain,
-            200.0,
-            Clock::lockstep(Duration::from_millis(500)),
-            None,
-            &faults,
-            1200,
-        )
-        .await;
-        assert_eq!(r.failure(true), None, "{stream}: {:?}", r.phases);
-        assert_eq!(r.legs_climbed, 4, "{stream}");
+        let r = climb_under(&c, &terrain, &drop_on(stream, 0.2, 11), stream).await;
         let (s, count) = r.faults[0];
         assert_eq!(s.suffix(), stream);
         // About a fifth of what the stream carried (status: on change and at 50 Hz).
@@ -316,12 +338,7 @@ async fn a_fifth_of_each_stream_dropped_in_turn_and_the_robot_still_climbs() {
             "{stream}: {} missed ticks for {count:?}",
             r.missed_ticks
         );
-        // On ground truth: the margin on three legs, no fall, the links clear of the terrain.
-        let m = r.metrics;
-        let mos = m.min_mos_m.unwrap();
-        assert!(mos >= c.planner.min_mos_m, "{stream}: MoS {mos}");
-        assert!(m.min_chassis_z_m > 0.25, "{stream}: chassis down to {m:?}");
-        assert!(m.non_wheel_contact_ticks * 50 < r.ticks, "{stream}: {m:?}");
+        let mos = r.metrics.min_mos_m.unwrap_or_default();
         rows.push(format!(
             "| 20% of {stream} | {} dropped | {} missed ticks | {} barriers | MoS {mos:.3} m | \
              {:.1} s sim in {:.1} s wall |",
@@ -395,24 +412,10 @@ async fn an_outage_of_joint_targets_mid_lift_holds_safely_then_the_climb_succeed
         .find(|p| p.phase == Phase::EndOfStep && p.leg == climb.leg)
         .expect("its end of step");
     let start = ((climb.t_s + end.t_s) / 2.0 * 1e3).round() / 1e3;
-    let text = format!(
+    let faults = fault_file(&format!(
         "seed = 1\n[[rule]]\nstream = \"control/joint_targets\"\noutages = [[{start}, 0.3]]\n"
-    );
-    let faults = Some(std::sync::Arc::new(
-        hwlv_services::faults::Faults::from_toml(&text, "test").unwrap(),
     ));
-    let (r, _) = in_process(
-        &c,
-        &terrain,
-        200.0,
-        Clock::lockstep(Duration::from_millis(500)),
-        None,
-        &faults,
-        1200,
-    )
-    .await;
-    assert_eq!(r.failure(true), None, "{:?}", r.phases);
-    assert_eq!(r.legs_climbed, 4);
+    let r = climb_under(&c, &terrain, &faults, "the outage").await;
     // Every target of the 300 ms lost, each its tick on the last targets.
     let (_, count) = r.faults[0];
     assert!((299..=301).contains(&count.dropped), "{count:?}");
@@ -439,12 +442,8 @@ async fn an_outage_of_joint_targets_mid_lift_holds_safely_then_the_climb_succeed
         (0.3 - c.servo.watchdog_s..0.3 - c.servo.watchdog_s + 0.005).contains(&held_s),
         "held {held_s} s"
     );
-    // Ground truth: the margin on three legs (the held stance included), no fall.
-    let m = r.metrics;
-    let mos = m.min_mos_m.unwrap();
-    assert!(mos >= c.planner.min_mos_m, "MoS {mos}");
-    assert!(m.min_chassis_z_m > 0.25, "{m:?}");
-    assert!(m.non_wheel_contact_ticks * 50 < r.ticks, "{m:?}");
+    // (The margin on three legs, checked by `climb_under`, covers the held stance.)
+    let mos = r.metrics.min_mos_m.unwrap_or_default();
     eprintln!(
         "| 300 ms outage of control/joint_targets at {start} s ({:?} climbing) | {} dropped | \
          {} missed ticks | held {held_s:.3} s from {:.3} s | MoS {mos:.3} m | {:.1} s sim in \
