@@ -624,11 +624,6 @@ impl Plant {
         self.since_targets_s = 0.0;
     }
 
-    /// Whether the drives' watchdog holds (no joint targets for `servo.watchdog_s`).
-    pub fn drives_holding(&self) -> bool {
-        self.holding
-    }
-
     /// Joint coordinate `i` (spatial index) of a multibody joint, and its rate.
     fn mb_coord(&self, h: MultibodyJointHandle, axis: usize) -> (f64, f64) {
         match self.multibody_joints.get(h) {

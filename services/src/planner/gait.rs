@@ -331,10 +331,7 @@ impl GaitPlanner {
         let sim_s = s.header.sim_time_ns as f64 * 1e-9;
         // In a hold, and since the last state when one begins (no states may have come while
         // the drives went on hold: readings or states lost), the planner's clock stands still.
-        let holds = s.drives_holding
-            && self.suspended.is_none()
-            && !matches!(self.phase, Phase::Failed | Phase::Done);
-        if self.suspended.is_some() || holds {
+        if self.suspended.is_some() || self.hold_begins(s) {
             self.paused_s += (sim_s - self.last_sim_s).max(0.0);
         }
         self.last_sim_s = sim_s;
@@ -362,7 +359,7 @@ impl GaitPlanner {
             self.suspended = None;
         }
         match (s.drives_holding, self.suspended) {
-            (true, None) if !matches!(self.phase, Phase::Failed | Phase::Done) => {
+            (true, None) if self.hold_begins(s) => {
                 let note = format!(
                     "the drives hold on their watchdog (no joint targets for servo.watchdog_s = \
                      {} s): {} suspended, every leg held, wheels braked",
@@ -382,6 +379,13 @@ impl GaitPlanner {
             }
             _ => {}
         }
+    }
+
+    /// Whether this state begins a safe hold: the drives hold, and no hold or end is on.
+    fn hold_begins(&self, s: &proto::SensingState) -> bool {
+        s.drives_holding
+            && self.suspended.is_none()
+            && !matches!(self.phase, Phase::Failed | Phase::Done)
     }
 
     /// An event of the current phase that does not change its state (a safe hold and its end).
