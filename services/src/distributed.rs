@@ -18,6 +18,8 @@ use tokio::sync::{mpsc, watch};
 use hwlv_protocol as proto;
 use hwlv_sim::{Config, Plant, Terrain};
 
+use crate::alive::{declare_alive, watch_alive, Alive};
+use crate::checkpoint::{Checkpoint, SavedState};
 use crate::faults::{FaultCount, Faults};
 use crate::inbox::{Inbox, InboxCounts, Received};
 use crate::leg_control::{BarrierJoin, CommandPairing, LegControl, StateClock};
@@ -59,6 +61,29 @@ pub struct RunReport {
     pub inputs: std::collections::BTreeMap<&'static str, InboxCounts>,
     /// What the fault layer did to each stream it touched (in-process runs with `--faults`).
     pub faults: Vec<(proto::Stream, FaultCount)>,
+    /// Services of the loop whose liveliness token the plant saw withdrawn, in order.
+    pub outages: Vec<Outage>,
+}
+
+/// A service of the loop gone (its liveliness token withdrawn: the process died or its links
+/// were cut), as the plant saw it, in sim time.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Outage {
+    pub service: proto::Service,
+    /// When the plant saw the token withdrawn, s.
+    pub lost_s: f64,
+    /// When it saw the token again, s (`None`: not by the end of the run).
+    pub back_s: Option<f64>,
+    /// How long after `lost_s` the drives first held the robot, s: on their watchdog, or on
+    /// joint targets that brake every wheel and move no joint (leg control holding).
+    pub held_after_s: Option<f64>,
+}
+
+/// Whether joint targets hold the robot still: every wheel braked, no joint rate.
+pub fn targets_hold(t: &[proto::LegJointTarget; 4]) -> bool {
+    t.iter().all(|l| {
+        l.wheel == proto::WheelCommand::Brake && l.velocity_rad_s.iter().all(|v| *v == 0.0)
+    })
 }
 
 impl RunReport {
@@ -76,6 +101,7 @@ impl RunReport {
             interrupted: false,
             inputs: Default::default(),
             faults: Vec::new(),
+            outages: Vec::new(),
         }
     }
 
@@ -240,7 +266,7 @@ async fn put(o: &Outlet, msg: &proto::Message) -> anyhow::Result<()> {
 #[allow(clippy::too_many_arguments)]
 async fn spawn_responder(
     session: &zenoh::Session,
-    service: &'static str,
+    service: proto::Service,
     input: proto::Stream,
     outputs: Vec<proto::Stream>,
     robot: proto::RobotId,
@@ -249,16 +275,21 @@ async fn spawn_responder(
     mut handle: impl FnMut(proto::Message) -> Vec<(usize, proto::Message)> + Send + 'static,
 ) -> anyhow::Result<tokio::task::JoinHandle<InboxCounts>> {
     let (sub, mut rx) = subscribe(session, input.key(&robot)).await?;
-    let mut inbox = Inbox::new(service, &robot);
+    let mut inbox = Inbox::new(inbox_name(service), &robot);
     let mut outs = Vec::with_capacity(outputs.len());
     for stream in outputs {
         outs.push(publisher(session, &robot, stream, faults).await?);
     }
+    let session = session.clone();
     Ok(tokio::spawn(async move {
         let _sub = sub;
         for out in &outs {
             wait_matched(&out.publisher).await;
         }
+        // Alive once it can serve.
+        let Ok(_token) = declare_alive(&session, &robot, service).await else {
+            return inbox.counts();
+        };
         loop {
             tokio::select! {
                 _ = stop.changed() => break,
@@ -284,6 +315,14 @@ async fn spawn_responder(
     }))
 }
 
+/// The name a service's [`Inbox`] reports under.
+fn inbox_name(s: proto::Service) -> &'static str {
+    match s {
+        proto::Service::LegControl => "leg-control",
+        other => other.as_str(),
+    }
+}
+
 /// Sensing: readings in, state out.
 pub async fn start_sensing(
     session: &zenoh::Session,
@@ -295,7 +334,7 @@ pub async fn start_sensing(
     let mut core = Sensing::new(config);
     spawn_responder(
         session,
-        "sensing",
+        proto::Service::Sensing,
         proto::Stream::PlantSensors,
         vec![proto::Stream::SensingState],
         robot.clone(),
@@ -322,12 +361,19 @@ pub async fn start_planner(
     robot: &proto::RobotId,
     faults: &FaultLayer,
     stop: watch::Receiver<bool>,
+    saved: Option<&SavedState>,
 ) -> anyhow::Result<tokio::task::JoinHandle<InboxCounts>> {
-    let mut core = GaitPlanner::new(config)?;
+    let mut core = match saved {
+        Some(SavedState { path, resume: true }) if path.exists() => Checkpoint::load(path, config)?,
+        _ => GaitPlanner::new(config)?,
+    };
+    let mut checkpoint = saved.map(|s| Checkpoint::new(&s.path));
     let mut last: Option<(proto::Phase, Option<hwlv_sim::LegId>, u8)> = None;
+    // Sensing and leg control gone: the planner holds (it hears of them by their tokens).
+    let (alive_sub, alive) = watch_alive(session, robot).await?;
     spawn_responder(
         session,
-        "planner",
+        proto::Service::Planner,
         proto::Stream::SensingState,
         vec![proto::Stream::LegCommands, proto::Stream::PlannerStatus],
         robot.clone(),
@@ -335,7 +381,17 @@ pub async fn start_planner(
         stop,
         move |m| match m {
             proto::Message::SensingState(s) => {
+                let _keep = &alive_sub;
+                core.set_lost(
+                    alive
+                        .borrow()
+                        .lost_among(&[proto::Service::Sensing, proto::Service::LegControl]),
+                );
                 let (cmds, status) = core.step(&s);
+                // Saved before the commands of a new motion go out.
+                if let Some(c) = &mut checkpoint {
+                    c.after_step(&core);
+                }
                 let now = (status.phase, status.lifted_leg, status.legs_climbed);
                 let send = status.event.is_some()
                     || last != Some(now)
@@ -370,18 +426,33 @@ pub async fn start_leg_control(
     let mut inbox = Inbox::new("leg-control", robot);
     let tick_s = config.sim.time_step_s;
     let mut clock = StateClock::default();
+    // The planner gone: leg control holds the posture on its own.
+    let (alive_sub, mut alive) = watch_alive(session, robot).await?;
+    let session = session.clone();
+    let robot = robot.clone();
     Ok(tokio::spawn(async move {
-        let (_a, _b) = (sub_s, sub_c);
+        let (_a, _b, _c) = (sub_s, sub_c, alive_sub);
         wait_matched(&out.publisher).await;
+        let Ok(_token) = declare_alive(&session, &robot, proto::Service::LegControl).await else {
+            return inbox.counts();
+        };
         let mut pairing = CommandPairing::default();
         let mut barriers = BarrierJoin::default();
         loop {
+            let planner_lost = alive.borrow().lost(proto::Service::Planner);
             tokio::select! {
                 _ = stop.changed() => break,
+                _ = alive.changed() => {}
                 Some(bytes) = rx_s.recv() => {
                     match inbox.receive(proto::Stream::SensingState, &bytes) {
                         Received::Fresh(proto::Message::SensingState(s)) => pairing.push_state(s),
-                        Received::Barrier(t) => barriers.from_states(t),
+                        Received::Barrier(t) => {
+                            // Without a planner the barrier has no second way to come by.
+                            if planner_lost {
+                                barriers.from_commands(t.clone());
+                            }
+                            barriers.from_states(t)
+                        }
                         _ => {}
                     }
                 }
@@ -397,9 +468,26 @@ pub async fn start_leg_control(
             if let Some(b) = &settled {
                 pairing.settle(b.header.sim_time_ns);
             }
-            while let Some((state, cmds)) = pairing.answerable() {
-                let dt = clock.dt(state.header.sim_time_ns, tick_s);
-                let targets = core.step(&state, &cmds, dt);
+            let planner_lost = alive.borrow().lost(proto::Service::Planner);
+            loop {
+                let targets = if planner_lost {
+                    // Every state at once: the posture held, wheels braked.
+                    let Some(state) = pairing.answer_holding() else {
+                        break;
+                    };
+                    let dt = clock.dt(state.header.sim_time_ns, tick_s);
+                    core.hold(&state, dt)
+                } else {
+                    let Some((state, cmds)) = pairing.answer() else {
+                        break;
+                    };
+                    let dt = clock.dt(state.header.sim_time_ns, tick_s);
+                    match cmds {
+                        Some(cmds) => core.step(&state, &cmds, dt),
+                        // Back from the planner's absence, its commands not paired yet.
+                        None => core.hold(&state, dt),
+                    }
+                };
                 if put(&out, &proto::Message::JointTargets(targets))
                     .await
                     .is_err()
@@ -438,8 +526,9 @@ pub async fn start_logger(
         })
         .await
         .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
+    let token = declare_alive(session, logger.robot(), proto::Service::Logger).await?;
     Ok(tokio::spawn(async move {
-        let _sub = sub;
+        let (_sub, _token) = (sub, token);
         loop {
             tokio::select! {
                 _ = stop.changed() => break,
@@ -547,6 +636,14 @@ struct LockstepWait<'a> {
     barriers: &'a mut u64,
     max_wait: Duration,
     barrier_after: Duration,
+    /// The liveliness of the services: the wait ends when the loop is broken.
+    alive: &'a watch::Receiver<Alive>,
+}
+
+/// Whether the lockstep loop is broken: sensing or leg control gone, so no answer will come
+/// until it is back.
+fn loop_broken(alive: &Alive) -> bool {
+    alive.lost(proto::Service::Sensing) || alive.lost(proto::Service::LegControl)
 }
 
 impl LockstepWait<'_> {
@@ -571,7 +668,7 @@ impl LockstepWait<'_> {
         let mut answer = self.answers.before_wait(source_ns);
         while answer == Answer::NotYet {
             let now = tokio::time::Instant::now();
-            if now >= deadline {
+            if now >= deadline || loop_broken(&self.alive.borrow()) {
                 break;
             }
             if now >= barrier_at {
@@ -701,6 +798,9 @@ pub async fn run_plant(
     let (sub_st, mut rx_st) = subscribe(session, key(proto::Stream::PlannerStatus)).await?;
     let sensors_out = publisher(session, &robot, proto::Stream::PlantSensors, faults).await?;
     let truth_out = publisher(session, &robot, proto::Stream::PlantTruth, faults).await?;
+    let (_alive_sub, alive) = watch_alive(session, &robot).await?;
+    let _token = declare_alive(session, &robot, proto::Service::Plant).await?;
+    let mut outages = OutageLog::default();
     let mut plant = Plant::new(config, terrain)?;
     let mut inbox = Inbox::new("plant", &robot);
     let mut answers = AnswerMatch::default();
@@ -761,12 +861,22 @@ pub async fn run_plant(
     let mut in_flight: std::collections::VecDeque<u64> =
         std::collections::VecDeque::with_capacity(2);
     for _ in 0..steps {
+        let now_alive = *alive.borrow();
+        outages.observe(&now_alive, plant.sim_time_ns());
         if let Clock::Lockstep {
             max_wait,
             barrier_after,
         } = clock
         {
-            if in_flight.len() >= 2 {
+            if in_flight.len() >= 2 && loop_broken(&now_alive) {
+                // Sensing or leg control gone: no answer will come until it is back, so the
+                // plant steps on at real-time pace (time does not stop for a robot whose
+                // process died), the drives on their watchdog.
+                in_flight.pop_front();
+                report.missed_ticks += 1;
+                fresh = false;
+                tokio::time::sleep(Duration::from_secs_f64(dt)).await;
+            } else if in_flight.len() >= 2 {
                 if let Some(source_ns) = in_flight.pop_front() {
                     let mut wait = LockstepWait {
                         rx: &mut rx_t,
@@ -777,6 +887,7 @@ pub async fn run_plant(
                         barriers: &mut report.barriers,
                         max_wait,
                         barrier_after,
+                        alive: &alive,
                     };
                     fresh = wait
                         .targets(
@@ -818,6 +929,10 @@ pub async fn run_plant(
         plant.step();
         report.ticks += 1;
         let mut readings = plant.sensors();
+        outages.held(
+            readings.drives_holding || (fresh && targets_hold(&last)),
+            plant.sim_time_ns(),
+        );
         readings.header.seq += seq_offset;
         previous_reading_ns = readings.header.sim_time_ns;
         put(&sensors_out, &proto::Message::SensorReadings(readings)).await?;
@@ -853,8 +968,59 @@ pub async fn run_plant(
     report.sim_time_s = plant.sim_time_ns() as f64 * 1e-9;
     report.metrics = observer.metrics();
     report.add_inputs("plant", &inbox.counts());
+    report.outages = outages.outages;
     drop((sub_t, sub_st));
     Ok(report)
+}
+
+/// The plant's log of [`Outage`]s of the services of the loop.
+#[derive(Clone, Debug, Default)]
+struct OutageLog {
+    outages: Vec<Outage>,
+    /// Index in `outages` of the open outage of each service watched.
+    open: [Option<usize>; 3],
+}
+
+impl OutageLog {
+    const WATCHED: [proto::Service; 3] = [
+        proto::Service::Sensing,
+        proto::Service::LegControl,
+        proto::Service::Planner,
+    ];
+
+    /// The liveliness seen at sim time `t_ns`.
+    fn observe(&mut self, alive: &Alive, t_ns: u64) {
+        let t = t_ns as f64 * 1e-9;
+        for (k, service) in Self::WATCHED.into_iter().enumerate() {
+            match (alive.lost(service), self.open[k]) {
+                (true, None) => {
+                    self.open[k] = Some(self.outages.len());
+                    self.outages.push(Outage {
+                        service,
+                        lost_s: t,
+                        back_s: None,
+                        held_after_s: None,
+                    });
+                }
+                (false, Some(i)) => {
+                    self.outages[i].back_s = Some(t);
+                    self.open[k] = None;
+                }
+                _ => {}
+            }
+        }
+    }
+
+    /// Whether the drives held the robot at sim time `t_ns`.
+    fn held(&mut self, held: bool, t_ns: u64) {
+        if !held {
+            return;
+        }
+        let t = t_ns as f64 * 1e-9;
+        for o in self.outages.iter_mut().filter(|o| o.held_after_s.is_none()) {
+            o.held_after_s = Some((t - o.lost_s).max(0.0));
+        }
+    }
 }
 
 /// Runs the services over zenoh in one process, each with its own session (peer to peer on
@@ -892,7 +1058,7 @@ pub async fn run_in_process(
         ),
         (
             "planner",
-            start_planner(&planner_s, config, &robot, faults, stop_rx.clone()).await?,
+            start_planner(&planner_s, config, &robot, faults, stop_rx.clone(), None).await?,
         ),
         (
             "leg-control",

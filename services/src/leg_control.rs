@@ -60,8 +60,10 @@ pub struct LegControlCounts {
 pub struct CommandPairing {
     states: std::collections::BTreeMap<u64, proto::SensingState>,
     commands: std::collections::BTreeMap<u64, [proto::LegCommand; 4]>,
-    /// The commands of the last state answered (`None` before the first).
-    last: Option<[proto::LegCommand; 4]>,
+    /// The commands of the last state answered (`None` before the first; `Some(None)` when it
+    /// was answered without the planner, holding the posture), and its sequence number.
+    last: Option<Option<[proto::LegCommand; 4]>>,
+    last_seq: u64,
     held: u64,
     /// Sim time through which every command that will come has come.
     settled_ns: Option<u64>,
@@ -89,8 +91,27 @@ impl CommandPairing {
         self.held
     }
 
+    /// The oldest state, to be answered without the planner (it is gone): leg control holds
+    /// the posture, and holds it on when the planner's commands come again until theirs pair.
+    pub fn answer_holding(&mut self) -> Option<proto::SensingState> {
+        let (&seq, _) = self.states.iter().next()?;
+        let state = self.states.remove(&seq)?;
+        self.last = Some(None);
+        self.last_seq = seq;
+        self.commands.retain(|k, _| *k >= seq);
+        Some(state)
+    }
+
     /// The oldest state that can be answered now, with its commands; `None` until one can.
+    /// Commands held through the planner's absence ([`CommandPairing::answer`]) are `Hold`.
     pub fn answerable(&mut self) -> Option<(proto::SensingState, [proto::LegCommand; 4])> {
+        self.answer().map(|(s, c)| (s, c.unwrap_or_default()))
+    }
+
+    /// The oldest state that can be answered now, with its commands, or `None` for commands
+    /// when the posture is to be held without them ([`LegControl::hold`]): the planner was
+    /// gone and the commands of the state before are not there. `None` until one can.
+    pub fn answer(&mut self) -> Option<(proto::SensingState, Option<[proto::LegCommand; 4]>)> {
         loop {
             let (&seq, state) = self.states.iter().next()?;
             // The commands of states up to k will never come: newer ones came (they come in
@@ -103,17 +124,18 @@ impl CommandPairing {
                 // The first state holds, but only once the planner has answered that very
                 // state: then it is up, and the next ones will come. A state from before the
                 // planner came up is skipped.
-                None if self.commands.contains_key(&seq) => Default::default(),
+                None if self.commands.contains_key(&seq) => Some(Default::default()),
                 None if later(seq) => {
                     self.states.remove(&seq);
                     continue;
                 }
                 None => return None,
-                // State k takes the commands of state k−1, or, once they are known lost, the
-                // ones held.
-                Some(last) => match self.commands.get(&seq.saturating_sub(1)) {
-                    Some(found) => found.clone(),
-                    None if later(seq.saturating_sub(1)) => {
+                // A state takes the commands of the state answered before it, or, once they are
+                // known lost, the ones held. (Sequence numbers are the readings': a reading lost
+                // on its way to sensing leaves a gap, which is not a lost command.)
+                Some(last) => match self.commands.get(&self.last_seq) {
+                    Some(found) => Some(found.clone()),
+                    None if later(self.last_seq) => {
                         self.held += 1;
                         last.clone()
                     }
@@ -121,6 +143,7 @@ impl CommandPairing {
                 },
             };
             self.last = Some(cmds.clone());
+            self.last_seq = seq;
             let state = self.states.remove(&seq)?;
             self.commands.retain(|k, _| *k >= seq);
             return Some((state, cmds));
@@ -212,7 +235,6 @@ pub struct LegControl {
     hanging_n: f64,
     legs: Option<[LegState; 4]>,
     counts: LegControlCounts,
-    seq: u64,
 }
 
 fn finite(v: &[f64]) -> bool {
@@ -254,7 +276,6 @@ impl LegControl {
             wheel_accel: config.control.wheel_accel_rad_s2,
             legs: None,
             counts: LegControlCounts::default(),
-            seq: 0,
         }
     }
 
@@ -273,6 +294,21 @@ impl LegControl {
         &mut self,
         sensing: &proto::SensingState,
         commands: &[proto::LegCommand; 4],
+        dt: f64,
+    ) -> proto::JointTargets {
+        self.step_or_hold(sensing, Some(commands), dt)
+    }
+
+    /// A step without the planner (it is gone): every leg stays where its last targets left it,
+    /// wheels braked, and keeps its command and goal, as on the drives' watchdog.
+    pub fn hold(&mut self, sensing: &proto::SensingState, dt: f64) -> proto::JointTargets {
+        self.step_or_hold(sensing, None, dt)
+    }
+
+    fn step_or_hold(
+        &mut self,
+        sensing: &proto::SensingState,
+        commands: Option<&[proto::LegCommand; 4]>,
         dt: f64,
     ) -> proto::JointTargets {
         let model = &self.model;
@@ -299,11 +335,11 @@ impl LegControl {
         for leg in LegId::ALL {
             let i = leg.index();
             let st = &mut legs[i];
-            if sensing.drives_holding {
-                // The drives hold on their watchdog (targets stopped reaching them): the leg
-                // stays where its last targets left it, wheel braked, and keeps its command and
-                // goal, to go on with them when the planner resumes it (a chassis shift resumed
-                // is not measured anew from where it stopped).
+            let Some(commands) = commands.filter(|_| !sensing.drives_holding) else {
+                // The drives hold on their watchdog (targets stopped reaching them), or the
+                // planner is gone: the leg stays where its last targets left it, wheel braked,
+                // and keeps its command and goal, to go on with them when the planner resumes
+                // it (a chassis shift resumed is not measured anew from where it stopped).
                 st.velocity_p = Vector3::zeros();
                 st.wheel_rad_s = 0.0;
                 out[i] = proto::LegJointTarget {
@@ -312,7 +348,7 @@ impl LegControl {
                     wheel: proto::WheelCommand::Brake,
                 };
                 continue;
-            }
+            };
             let mut cmd = commands[i].clone();
             if !command_is_finite(&cmd) {
                 self.counts.refused += 1;
@@ -462,11 +498,12 @@ impl LegControl {
                 wheel,
             };
         }
-        self.seq += 1;
+        // The state's sequence number (the readings'): a restarted leg control goes on where the
+        // last one stopped.
         proto::JointTargets {
             header: proto::Header::new(
                 sensing.header.robot.clone(),
-                self.seq,
+                sensing.header.seq,
                 sensing.header.sim_time_ns,
             ),
             legs: out,
@@ -605,6 +642,49 @@ mod tests {
         assert_eq!(s.header.seq, 3);
         assert_eq!(c[0], proto::LegCommand::Drive { wheel_rad_s: 2.0 });
         assert!(p.answerable().is_none());
+    }
+
+    #[test]
+    fn without_the_planner_states_are_answered_at_once_and_the_posture_held() {
+        let mut p = CommandPairing::default();
+        p.push_state(state(1));
+        p.push_commands(commands_of(1, 1.0));
+        assert!(p.answer().is_some());
+        // The planner is gone: states 2 and 3 are answered without its commands.
+        p.push_state(state(2));
+        p.push_state(state(3));
+        assert_eq!(p.answer_holding().unwrap().header.seq, 2);
+        assert_eq!(p.answer_holding().unwrap().header.seq, 3);
+        assert!(p.answer_holding().is_none());
+        // It is back and answers state 4 first: state 4 holds the posture on (the commands of
+        // state 3 will never come), state 5 takes the commands of state 4.
+        p.push_state(state(4));
+        p.push_commands(commands_of(4, 4.0));
+        let (s, c) = p.answer().unwrap();
+        assert_eq!((s.header.seq, c), (4, None));
+        p.push_state(state(5));
+        let (s, c) = p.answer().unwrap();
+        assert_eq!(s.header.seq, 5);
+        assert_eq!(c.unwrap()[0], proto::LegCommand::Drive { wheel_rad_s: 4.0 });
+    }
+
+    #[test]
+    fn a_gap_in_the_states_is_not_a_lost_command() {
+        // Sequence numbers are the readings': reading 3 was lost before sensing, so there is no
+        // state 3 and no commands of it. State 4 takes the commands of state 2, the one
+        // answered before it, without waiting for the commands of a state that never was.
+        let mut p = CommandPairing::default();
+        p.push_state(state(1));
+        p.push_commands(commands_of(1, 1.0));
+        assert!(p.answerable().is_some());
+        p.push_state(state(2));
+        p.push_commands(commands_of(2, 2.0));
+        assert_eq!(p.answerable().unwrap().0.header.seq, 2);
+        p.push_state(state(4));
+        let (s, c) = p.answerable().unwrap();
+        assert_eq!(s.header.seq, 4);
+        assert_eq!(c[0], proto::LegCommand::Drive { wheel_rad_s: 2.0 });
+        assert_eq!(p.held(), 0);
     }
 
     #[test]

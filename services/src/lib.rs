@@ -3,7 +3,9 @@
 //! Each service's algorithm is a plain struct or function stepping state from inputs; the shells
 //! that connect them over zenoh are thin. This crate also holds the command-line interface.
 
+pub mod alive;
 pub mod bench;
+pub mod checkpoint;
 pub mod cli;
 pub mod conic;
 pub mod distributed;

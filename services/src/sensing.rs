@@ -28,7 +28,6 @@ pub struct Sensing {
     /// How long each leg's F_x has been below −threshold, s.
     below_s: [f64; 4],
     last_time_ns: Option<u64>,
-    seq: u64,
 }
 
 impl Sensing {
@@ -43,7 +42,6 @@ impl Sensing {
             hanging_n,
             below_s: [0.0; 4],
             last_time_ns: None,
-            seq: 0,
         }
     }
 
@@ -104,9 +102,10 @@ impl Sensing {
             };
         }
         let cop = centre_of_pressure(&points, &loads).ok().map(|c| [c.x, c.y]);
-        self.seq += 1;
+        // The sequence number of the readings it answers: a restarted sensing service goes on
+        // where the last one stopped, and every receiver's sequence filter accepts it.
         proto::SensingState {
-            header: proto::Header::new(r.header.robot.clone(), self.seq, r.header.sim_time_ns),
+            header: proto::Header::new(r.header.robot.clone(), r.header.seq, r.header.sim_time_ns),
             legs,
             cop_m: cop,
             roll_rad: roll,

@@ -95,3 +95,76 @@ fn a_watchdog_hold_suspends_the_phase_and_resumes_it_where_it_stopped() {
     planner.step(&at(303, false));
     assert_eq!(planner.phase(), Phase::Failed);
 }
+
+/// A planner restored from a snapshot taken mid-climb (the first leg pressing the face) plans
+/// exactly as the one that went on: the snapshot holds every part of its state. After a gap
+/// (the planner was down while the robot held) its clock does not count the gap: it plans on
+/// the next state as the one that went on would have a tick later.
+#[test]
+fn a_planner_restored_mid_climb_plans_as_the_one_that_went_on() {
+    use hwlv_services::distributed::TargetDelay;
+    use hwlv_services::leg_control::{CommandPairing, LegControl};
+    let c = Config::default();
+    let mut plant = Plant::new(
+        &c,
+        &Terrain::with_step(c.terrain.ground_size_m, 0.5, 0.08, 2.0),
+    )
+    .unwrap();
+    let mut sensing = Sensing::new(&c);
+    let mut planner = GaitPlanner::new(&c).unwrap();
+    let mut control = LegControl::new(&c);
+    let mut pairing = CommandPairing::default();
+    let mut delay = TargetDelay::default();
+    let dt = plant.time_step_s();
+    let mut climbing_ticks = 0;
+    while climbing_ticks < 300 {
+        let s = sensing.step(&plant.sensors());
+        let (cmds, _) = planner.step(&s);
+        pairing.push_state(s);
+        pairing.push_commands(cmds);
+        let (s, cmds) = pairing.answerable().unwrap();
+        let t = control.step(&s, &cmds, dt);
+        plant.set_targets(&delay.push(t.legs.clone()));
+        plant.step();
+        assert!(plant.sim_time_ns() < 60_000_000_000, "no climb by 60 s");
+        if planner.phase() == Phase::Climbing {
+            climbing_ticks += 1;
+        }
+    }
+    let snapshot = planner.snapshot();
+    let mut restored = GaitPlanner::restore(&c, &snapshot).unwrap();
+    let mut after_gap = GaitPlanner::restore(&c, &snapshot).unwrap();
+    let mut reference = planner.clone();
+    // The next state, and the same state 2 s later (the planner was down, the robot held).
+    let s = sensing.step(&plant.sensors());
+    let mut later = s.clone();
+    later.header.sim_time_ns += 2_000_000_000;
+    let (expected, _) = reference.step(&s);
+    let (resumed, status) = after_gap.step(&later);
+    assert_eq!(resumed.legs, expected.legs);
+    assert_eq!(after_gap.phase(), Phase::Climbing);
+    let event = status.event.unwrap();
+    assert!(
+        event.contains("restarted") && event.contains("climbing resumed"),
+        "{event}"
+    );
+    // Tick for tick with the one that went on, through the rest of the climb of the leg.
+    for _ in 0..3000 {
+        let s = sensing.step(&plant.sensors());
+        let (a, sa) = planner.step(&s);
+        let (b, sb) = restored.step(&s);
+        assert_eq!(a.legs, b.legs, "at {} ns", s.header.sim_time_ns);
+        assert_eq!((sa.phase, sa.lifted_leg), (sb.phase, sb.lifted_leg));
+        pairing.push_state(s);
+        pairing.push_commands(a);
+        let (s, cmds) = pairing.answerable().unwrap();
+        let t = control.step(&s, &cmds, dt);
+        plant.set_targets(&delay.push(t.legs.clone()));
+        plant.step();
+    }
+    assert_ne!(
+        planner.phase(),
+        Phase::Climbing,
+        "the test reached past the climb"
+    );
+}

@@ -42,7 +42,7 @@ impl JointLimits {
 }
 
 /// Why an ankle target has no inverse-kinematics solution.
-#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[derive(Clone, Debug, PartialEq, thiserror::Error, serde::Serialize, serde::Deserialize)]
 pub enum IkError {
     /// The target lies farther from the hip than the straightened leg (plus the knee margin) reaches.
     #[error("{leg}: ankle target is {excess_m:.4} m beyond the leg's reach")]

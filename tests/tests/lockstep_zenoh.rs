@@ -194,7 +194,7 @@ async fn a_planner_that_starts_late_costs_no_tick() {
     // than several of its bounds.
     tokio::time::sleep(hwlv_services::distributed::RECORDER_WAIT + Duration::from_millis(1500))
         .await;
-    let planner = start_planner(&planner_s, &c, &robot, &None, stop_rx.clone())
+    let planner = start_planner(&planner_s, &c, &robot, &None, stop_rx.clone(), None)
         .await
         .unwrap();
     let (report, plant_s) = tokio::time::timeout(Duration::from_secs(120), plant)

@@ -294,6 +294,11 @@ pub fn print_report(
                 "missed_ticks": report.missed_ticks,
                 "barriers": report.barriers,
                 "interrupted": report.interrupted,
+                "outages": report
+                    .outages
+                    .iter()
+                    .map(|o| json!({"service": o.service.as_str(), "lost_s": o.lost_s, "back_s": o.back_s, "held_after_s": o.held_after_s}))
+                    .collect::<Vec<_>>(),
                 "faults": report
                     .faults
                     .iter()
@@ -336,6 +341,18 @@ pub fn print_report(
                 c.dropped,
                 c.duplicated,
                 c.corrupted
+            )?;
+        }
+        for o in &report.outages {
+            writeln!(
+                out,
+                "{} gone at {:.3} s (liveliness token withdrawn), {}; drives holding {}.",
+                o.service,
+                o.lost_s,
+                o.back_s
+                    .map_or("not back".to_string(), |b| format!("back at {b:.3} s")),
+                o.held_after_s
+                    .map_or("never".to_string(), |h| format!("{:.0} ms later", 1e3 * h))
             )?;
         }
         for (service, c) in &report.inputs {

@@ -18,6 +18,7 @@ use hwlv_protocol as proto;
 
 use super::climb::{print_report, runtime, Scenario};
 use super::{bad_input, load_config, Cli, CliError};
+use crate::checkpoint::SavedState;
 use crate::distributed::{
     fault_counts, run_plant, start_leg_control, start_logger, start_planner, start_sensing,
     Interrupt,
@@ -73,6 +74,14 @@ pub struct ServiceArgs {
     /// rerun+http://127.0.0.1:9876/proxy).
     #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = hwlv_viewer::DEFAULT_VIEWER_URL)]
     pub viewer: Option<String>,
+    /// Planner: save its state to this file as it goes (replaced atomically), so that a
+    /// restart can resume the climb (`--resume`).
+    #[arg(long, value_name = "FILE")]
+    pub state: Option<PathBuf>,
+    /// Planner: start from the state saved in `--state` (after a crash mid-run; `hwlv launch`
+    /// passes it when it restarts a planner).
+    #[arg(long, requires = "state")]
+    pub resume: bool,
 }
 
 /// The zenoh configuration of one service: a file, or a peer with multicast scouting off on
@@ -133,6 +142,27 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
             "--out and --viewer are flags of the logger, not of the {:?} service",
             args.service
         )));
+    }
+    if args.state.is_some() && args.service != ServiceName::Planner {
+        return Err(bad_input(anyhow!(
+            "--state and --resume are flags of the planner, not of the {:?} service",
+            args.service
+        )));
+    }
+    let saved = args.state.as_ref().map(|path| SavedState {
+        path: path.clone(),
+        resume: args.resume,
+    });
+    if let Some(s) = &saved {
+        // A bad directory is an error at once, not at the first save.
+        let dir = s.path.parent().filter(|d| !d.as_os_str().is_empty());
+        if let Some(d) = dir.filter(|d| !d.is_dir()) {
+            return Err(bad_input(anyhow!(
+                "--state {}: the directory {} does not exist",
+                s.path.display(),
+                d.display()
+            )));
+        }
     }
     // The logger opens its file before it joins the network: a bad path is an error at once.
     let recorder = match (&terrain, sinks.is_empty()) {
@@ -205,7 +235,8 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
                         start_sensing(&session, &config, &robot, &faults, stop_rx).await?
                     }
                     ServiceName::Planner => {
-                        start_planner(&session, &config, &robot, &faults, stop_rx).await?
+                        start_planner(&session, &config, &robot, &faults, stop_rx, saved.as_ref())
+                            .await?
                     }
                     _ => start_leg_control(&session, &config, &robot, &faults, stop_rx).await?,
                 };

@@ -11,7 +11,7 @@ use nalgebra::{Point3, Vector3};
 use crate::conic::{Affine, ConicError, ConicProblem};
 
 /// A push problem. Points in one frame with z up (gravity along −z).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PushProblem {
     /// The three support wheel-ground contact points.
     pub support_points_m: [Point3<f64>; 3],
@@ -30,7 +30,7 @@ pub struct PushProblem {
 }
 
 /// The answer: the largest push and the support forces that hold it.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PushLimit {
     pub max_push_n: f64,
     /// Contact forces on the robot at the largest push.

@@ -31,7 +31,7 @@ fn free_leg_pressed(free: Option<LegId>) -> impl Fn(&proto::SensingState, f64) -
 }
 
 /// One phase change, for the run's log.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PhaseEvent {
     /// Sim time, s (not the planner's clock, which stands still in a safe hold).
     pub t_s: f64,
@@ -40,12 +40,17 @@ pub struct PhaseEvent {
     pub note: String,
 }
 
-/// The gait planner core.
-#[derive(Clone, Debug)]
+/// The gait planner core. Its state, less the configuration and the event log, serialises
+/// ([`GaitPlanner::snapshot`], [`GaitPlanner::restore`]) so that a restarted planner resumes.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct GaitPlanner {
+    #[serde(skip, default = "Config::default")]
     config: Config,
+    #[serde(skip, default = "default_model")]
     model: RobotModel,
+    #[serde(skip, default = "default_robot")]
     robot: proto::RobotId,
+    #[serde(skip)]
     hanging_n: f64,
     phase: Phase,
     /// Sub-stage inside a phase.
@@ -68,7 +73,8 @@ pub struct GaitPlanner {
     /// When the wheels began to coast, and when the free leg stopped pressing the face.
     relax_t0: Option<f64>,
     relaxed_at: Option<f64>,
-    /// The lowest ankle z of a lowering leg so far, and when it got there.
+    /// The lowest ankle z of a lowering leg so far (+∞ before the first), and when it got there.
+    #[serde(with = "infinite_as_none")]
     lowest: (f64, f64),
     /// Chassis moves on four wheels before the lift (when the CoG was not yet inside the
     /// three-leg support by the margin): how many, the last one, their sum, and when the
@@ -106,6 +112,8 @@ pub struct GaitPlanner {
     step_heights_m: Vec<f64>,
     /// The step height each climbed leg measured at its touchdown.
     heights: [f64; 4],
+    /// The log (already published with the status): not part of a snapshot.
+    #[serde(skip)]
     events: Vec<PhaseEvent>,
     pending_event: Option<String>,
     failure: Option<String>,
@@ -116,13 +124,62 @@ pub struct GaitPlanner {
     drive_start_travel_m: Option<f64>,
     /// How long each leg's step flag has been up while driving, s.
     flagged_s: [f64; 4],
-    seq: u64,
     /// A safe hold on the drives' watchdog: the phase it suspended and the sim time it began.
     suspended: Option<(Phase, f64)>,
     /// Sim time spent in safe holds, s: the planner's clock (`now`) stands still in them, so
     /// every motion and wait resumes where it stopped.
     paused_s: f64,
     last_sim_s: f64,
+    /// Services the planner depends on that are gone (their liveliness tokens withdrawn), as
+    /// its shell last told it ([`GaitPlanner::set_lost`]).
+    #[serde(skip)]
+    lost: Vec<proto::Service>,
+    /// Restored from a snapshot and not stepped since: the sim time since the snapshot does
+    /// not count on the planner's clock.
+    #[serde(skip)]
+    restored: bool,
+}
+
+/// What identifies the planner's current motion ([`GaitPlanner::motion_key`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct MotionKey {
+    phase: Phase,
+    stage: u8,
+    lifted: Option<LegId>,
+    climbed: [bool; 4],
+    targets: [Option<Point3<f64>>; 4],
+    suspended: Option<Phase>,
+}
+
+fn default_model() -> RobotModel {
+    RobotModel::from_config(&Config::default())
+}
+
+fn default_robot() -> proto::RobotId {
+    proto::RobotId::new("restored").unwrap_or_else(|_| unreachable!("a valid id"))
+}
+
+/// Serde of `(f64, f64)` whose first is +∞ until set (JSON has no infinity): +∞ as `null`.
+mod infinite_as_none {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &(f64, f64), s: S) -> Result<S::Ok, S::Error> {
+        (v.0.is_finite().then_some(v.0), v.1).serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<(f64, f64), D::Error> {
+        let (a, b) = <(Option<f64>, f64)>::deserialize(d)?;
+        Ok((a.unwrap_or(f64::INFINITY), b))
+    }
+}
+
+/// Why a saved planner state could not be restored.
+#[derive(Debug, thiserror::Error)]
+pub enum RestoreError {
+    #[error("not a saved planner state: {0}")]
+    Format(#[from] serde_json::Error),
+    #[error("the configuration's robot id: {0}")]
+    Robot(#[from] proto::RobotIdError),
 }
 
 impl GaitPlanner {
@@ -174,11 +231,51 @@ impl GaitPlanner {
             flagged_s: [0.0; 4],
             driven_m: 0.0,
             drive_start_travel_m: None,
-            seq: 0,
             suspended: None,
             paused_s: 0.0,
             last_sim_s: 0.0,
+            lost: Vec::new(),
+            restored: false,
         })
+    }
+
+    /// The planner's state as JSON (all but the configuration and the event log), to save and
+    /// [`GaitPlanner::restore`] after a restart.
+    pub fn snapshot(&self) -> String {
+        serde_json::to_string(self).unwrap_or_else(|e| unreachable!("plain data: {e}"))
+    }
+
+    /// A planner resumed from a [`GaitPlanner::snapshot`] under `config`. The sim time that
+    /// passes until its first state does not count on its clock: every wait and motion goes on
+    /// where it stopped, as after a safe hold.
+    pub fn restore(config: &Config, snapshot: &str) -> Result<GaitPlanner, RestoreError> {
+        let mut p: GaitPlanner = serde_json::from_str(snapshot)?;
+        let fresh = GaitPlanner::new(config)?;
+        p.config = fresh.config;
+        p.model = fresh.model;
+        p.robot = fresh.robot;
+        p.hanging_n = fresh.hanging_n;
+        p.restored = true;
+        Ok(p)
+    }
+
+    /// The sim time of the last state it planned on, s.
+    pub fn last_sim_s(&self) -> f64 {
+        self.last_sim_s
+    }
+
+    /// What changes when the planner begins a new motion (phase, stage, lifted leg, legs
+    /// climbed, the targets held): a snapshot is saved whenever this changes, before the
+    /// commands of the new motion go out.
+    pub fn motion_key(&self) -> MotionKey {
+        MotionKey {
+            phase: self.phase,
+            stage: self.stage,
+            lifted: self.lifted,
+            climbed: self.climbed,
+            targets: self.targets,
+            suspended: self.suspended.map(|(p, _)| p),
+        }
     }
 
     pub fn phase(&self) -> Phase {
@@ -331,11 +428,23 @@ impl GaitPlanner {
         let sim_s = s.header.sim_time_ns as f64 * 1e-9;
         // In a hold, and since the last state when one begins (no states may have come while
         // the drives went on hold: readings or states lost), the planner's clock stands still.
+        let restored = std::mem::take(&mut self.restored);
         if self.suspended.is_some() || self.hold_begins(s) {
             self.paused_s += (sim_s - self.last_sim_s).max(0.0);
+        } else if restored {
+            // The time it was down, less the tick it would have stepped anyway.
+            let tick = self.config.sim.time_step_s;
+            self.paused_s += (sim_s - self.last_sim_s - tick).max(0.0);
         }
+        let saved_at = self.last_sim_s;
         self.last_sim_s = sim_s;
         self.now = sim_s - self.paused_s;
+        if restored {
+            self.note_event(format!(
+                "restarted: {} resumed from the state saved at {saved_at:.3} s",
+                self.phase
+            ));
+        }
         self.watch_drives(s, sim_s);
         let limit = self.config.planner.max_tilt_deg;
         let (roll, pitch) = (s.roll_rad.to_degrees(), s.pitch_rad.to_degrees());
@@ -349,31 +458,55 @@ impl GaitPlanner {
         self.finish_step(s, cmds)
     }
 
-    /// Enters a safe hold when the drives hold on their watchdog (joint targets stopped
-    /// arriving): the phase is suspended, every leg holds and every wheel brakes, and the
-    /// planner's clock stands still; when targets come again it resumes the phase where it
+    /// The services the planner depends on (sensing, leg control) that are gone, as their
+    /// liveliness tokens say: while any is, the planner stands in a safe hold.
+    pub fn set_lost(&mut self, lost: Vec<proto::Service>) {
+        self.lost = lost;
+    }
+
+    /// Why the robot must hold now, if it must: a service gone, or the drives on their
+    /// watchdog (joint targets stopped arriving).
+    fn hold_cause(&self, s: &proto::SensingState) -> Option<String> {
+        if !self.lost.is_empty() {
+            let names: Vec<&str> = self.lost.iter().map(|s| s.as_str()).collect();
+            return Some(format!(
+                "{} gone (liveliness token withdrawn)",
+                names.join(" and ")
+            ));
+        }
+        s.drives_holding.then(|| {
+            format!(
+                "the drives hold on their watchdog (no joint targets for servo.watchdog_s = {} s)",
+                self.config.servo.watchdog_s
+            )
+        })
+    }
+
+    /// Enters a safe hold when a service it depends on is gone or the drives hold on their
+    /// watchdog: the phase is suspended, every leg holds and every wheel brakes, and the
+    /// planner's clock stands still; when the cause has passed it resumes the phase where it
     /// stopped, as if no time had passed.
     fn watch_drives(&mut self, s: &proto::SensingState, sim_s: f64) {
         if self.phase != Phase::SafeHold {
             // Failed during the hold: nothing to resume.
             self.suspended = None;
         }
-        match (s.drives_holding, self.suspended) {
-            (true, None) if self.hold_begins(s) => {
+        match (self.hold_cause(s), self.suspended) {
+            (Some(cause), None) if self.hold_begins(s) => {
                 let note = format!(
-                    "the drives hold on their watchdog (no joint targets for servo.watchdog_s = \
-                     {} s): {} suspended, every leg held, wheels braked",
-                    self.config.servo.watchdog_s, self.phase
+                    "{cause}: {} suspended, every leg held, wheels braked",
+                    self.phase
                 );
                 self.suspended = Some((self.phase, sim_s));
                 self.phase = Phase::SafeHold;
                 self.note_event(note);
             }
-            (false, Some((phase, since))) => {
+            (None, Some((phase, since))) => {
                 self.suspended = None;
                 self.phase = phase;
                 self.note_event(format!(
-                    "joint targets arrive again: {phase} resumed after {:.3} s of safe hold",
+                    "joint targets arrive again and every service is up: {phase} resumed after \
+                     {:.3} s of safe hold",
                     sim_s - since
                 ));
             }
@@ -381,9 +514,9 @@ impl GaitPlanner {
         }
     }
 
-    /// Whether this state begins a safe hold: the drives hold, and no hold or end is on.
+    /// Whether this state begins a safe hold: a cause, and no hold or end is on.
     fn hold_begins(&self, s: &proto::SensingState) -> bool {
-        s.drives_holding
+        self.hold_cause(s).is_some()
             && self.suspended.is_none()
             && !matches!(self.phase, Phase::Failed | Phase::Done)
     }
@@ -404,8 +537,9 @@ impl GaitPlanner {
         s: &proto::SensingState,
         cmds: [proto::LegCommand; 4],
     ) -> (proto::LegCommands, proto::PlannerStatus) {
-        self.seq += 1;
-        let header = proto::Header::new(self.robot.clone(), self.seq, s.header.sim_time_ns);
+        // The state's sequence number (the readings'): a restarted planner goes on where the
+        // last one stopped.
+        let header = proto::Header::new(self.robot.clone(), s.header.seq, s.header.sim_time_ns);
         let status = self.status(s, header.clone());
         (
             proto::LegCommands {

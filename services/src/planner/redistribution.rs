@@ -64,7 +64,7 @@ impl RedistributionProblem {
 }
 
 /// The optimised support.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Redistribution {
     /// All four contacts; the support legs' x optimised, the lifted leg's unchanged.
     pub contacts_m: [Point2<f64>; 4],

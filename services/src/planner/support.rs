@@ -115,7 +115,7 @@ pub fn mass_aware_shift(
 }
 
 /// The result of [`mass_aware_shift`].
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MassAwareShift {
     /// Chassis displacement in the ground plane.
     pub shift_m: Vector2<f64>,
@@ -128,7 +128,7 @@ pub struct MassAwareShift {
 }
 
 /// Everything `hwlv plan` reports, and what the gait planner needs to lift a leg.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SupportPlan {
     pub lifted: LegId,
     pub bounds_mode: BoundsMode,
