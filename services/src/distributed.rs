@@ -19,7 +19,7 @@ use hwlv_protocol as proto;
 use hwlv_sim::{Config, Plant, Terrain};
 
 use crate::alive::{declare_alive, watch_alive, Alive};
-use crate::checkpoint::{Checkpoint, SavedState};
+use crate::checkpoint::{load_leg_control, load_planner, Checkpoint, SavedState};
 use crate::faults::{FaultCount, Faults};
 use crate::inbox::{Inbox, InboxCounts, Received};
 use crate::leg_control::{BarrierJoin, CommandPairing, LegControl, StateClock};
@@ -364,7 +364,7 @@ pub async fn start_planner(
     saved: Option<&SavedState>,
 ) -> anyhow::Result<tokio::task::JoinHandle<InboxCounts>> {
     let mut core = match saved {
-        Some(SavedState { path, resume: true }) if path.exists() => Checkpoint::load(path, config)?,
+        Some(SavedState { path, resume: true }) if path.exists() => load_planner(path, config)?,
         _ => GaitPlanner::new(config)?,
     };
     let mut checkpoint = saved.map(|s| Checkpoint::new(&s.path));
@@ -390,7 +390,7 @@ pub async fn start_planner(
                 let (cmds, status) = core.step(&s);
                 // Saved before the commands of a new motion go out.
                 if let Some(c) = &mut checkpoint {
-                    c.after_step(&core);
+                    c.after_step(core.motion_key(), core.last_sim_s(), || core.snapshot());
                 }
                 let now = (status.phase, status.lifted_leg, status.legs_climbed);
                 let send = status.event.is_some()
@@ -418,11 +418,16 @@ pub async fn start_leg_control(
     robot: &proto::RobotId,
     faults: &FaultLayer,
     mut stop: watch::Receiver<bool>,
+    saved: Option<&SavedState>,
 ) -> anyhow::Result<tokio::task::JoinHandle<InboxCounts>> {
     let (sub_s, mut rx_s) = subscribe(session, proto::Stream::SensingState.key(robot)).await?;
     let (sub_c, mut rx_c) = subscribe(session, proto::Stream::LegCommands.key(robot)).await?;
     let out = publisher(session, robot, proto::Stream::JointTargets, faults).await?;
-    let mut core = LegControl::new(config);
+    let mut core = match saved {
+        Some(SavedState { path, resume: true }) if path.exists() => load_leg_control(path, config)?,
+        _ => LegControl::new(config),
+    };
+    let mut checkpoint = saved.map(|s| Checkpoint::new(&s.path));
     let mut inbox = Inbox::new("leg-control", robot);
     let tick_s = config.sim.time_step_s;
     let mut clock = StateClock::default();
@@ -488,6 +493,11 @@ pub async fn start_leg_control(
                         None => core.hold(&state, dt),
                     }
                 };
+                // Saved before the targets of a new motion go out.
+                if let Some(c) = &mut checkpoint {
+                    let t = targets.header.sim_time_ns as f64 * 1e-9;
+                    c.after_step(core.motion_key(), t, || core.snapshot());
+                }
                 if put(&out, &proto::Message::JointTargets(targets))
                     .await
                     .is_err()
@@ -860,22 +870,27 @@ pub async fn run_plant(
     // k − 1.
     let mut in_flight: std::collections::VecDeque<u64> =
         std::collections::VecDeque::with_capacity(2);
+    let mut was_broken = false;
     for _ in 0..steps {
         let now_alive = *alive.borrow();
         outages.observe(&now_alive, plant.sim_time_ns());
+        let broken = loop_broken(&now_alive);
         if let Clock::Lockstep {
             max_wait,
             barrier_after,
         } = clock
         {
-            if in_flight.len() >= 2 && loop_broken(&now_alive) {
+            if in_flight.len() >= 2 && broken {
                 // Sensing or leg control gone: no answer will come until it is back, so the
                 // plant steps on at real-time pace (time does not stop for a robot whose
                 // process died), the drives on their watchdog.
                 in_flight.pop_front();
                 report.missed_ticks += 1;
                 fresh = false;
-                tokio::time::sleep(Duration::from_secs_f64(dt)).await;
+                if !was_broken {
+                    pace.reset();
+                }
+                pace.tick().await;
             } else if in_flight.len() >= 2 {
                 if let Some(source_ns) = in_flight.pop_front() {
                     let mut wait = LockstepWait {
@@ -900,6 +915,7 @@ pub async fn run_plant(
                 }
             }
         }
+        was_broken = broken;
         if clock == Clock::Realtime {
             pace.tick().await;
             // The newest targets that have arrived.
@@ -1062,7 +1078,7 @@ pub async fn run_in_process(
         ),
         (
             "leg-control",
-            start_leg_control(&control_s, config, &robot, faults, stop_rx.clone()).await?,
+            start_leg_control(&control_s, config, &robot, faults, stop_rx.clone(), None).await?,
         ),
     ];
     let mut report = run_plant(&plant_s, config, terrain, seconds, clock, interrupt, faults).await;

@@ -19,7 +19,7 @@ use hwlv_sim::kinematics::{world_from_platform, JointAngles};
 use hwlv_sim::{Config, LegId, RobotModel};
 
 /// One leg's controller state.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 struct LegState {
     /// Commanded tip in {P}.
     tip_m: Point3<f64>,
@@ -124,7 +124,8 @@ impl CommandPairing {
                 // The first state holds, but only once the planner has answered that very
                 // state: then it is up, and the next ones will come. A state from before the
                 // planner came up is skipped.
-                None if self.commands.contains_key(&seq) => Some(Default::default()),
+                // (Held as without the planner: a restored leg control keeps its command.)
+                None if self.commands.contains_key(&seq) => None,
                 None if later(seq) => {
                     self.states.remove(&seq);
                     continue;
@@ -286,6 +287,36 @@ impl LegControl {
     /// The commanded tip of each leg in {P} (after the first step).
     pub fn commanded_tips(&self) -> Option<[Point3<f64>; 4]> {
         self.legs.as_ref().map(|l| l.each_ref().map(|s| s.tip_m))
+    }
+
+    /// Its state as JSON (each leg's commanded tip, command and goal, joint targets, wheel
+    /// rate), to save and [`LegControl::restore`] after a restart: the drives hold the last
+    /// targets while it is down, and a restored leg control goes on from them, where one
+    /// started afresh would take the sagging measured posture for its targets.
+    pub fn snapshot(&self) -> String {
+        serde_json::to_string(&self.legs).unwrap_or_else(|e| unreachable!("plain data: {e}"))
+    }
+
+    /// Leg control under `config`, resumed from a [`LegControl::snapshot`].
+    pub fn restore(config: &Config, snapshot: &str) -> Result<LegControl, serde_json::Error> {
+        let mut c = LegControl::new(config);
+        c.legs = serde_json::from_str(snapshot)?;
+        Ok(c)
+    }
+
+    /// What changes when a leg begins a new motion (its kind of command and its goal): a
+    /// snapshot is saved whenever this changes.
+    pub fn motion_key(&self) -> Vec<(std::mem::Discriminant<proto::LegCommand>, Option<[f64; 3]>)> {
+        self.legs.as_ref().map_or_else(Vec::new, |legs| {
+            legs.iter()
+                .map(|l| {
+                    (
+                        std::mem::discriminant(&l.command),
+                        l.goal_m.map(|g| g.coords.into()),
+                    )
+                })
+                .collect()
+        })
     }
 
     /// One control step: the latest sensing state and the planner's commands for each leg in,

@@ -3,17 +3,59 @@
 
 use anyhow::{anyhow, Context};
 
-/// A zenoh peer configuration listening on `listen` and connecting to `connect`, with zenoh's
-/// default (universal) unicast transport. The low-latency transport was faster (BENCHMARKS.md)
-/// but 2 of about 8 starts never completed their links, so it is not used.
+/// The role of a zenoh session.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Mode {
+    /// Talks to the peers it connects to or learns of (gossip), directly.
+    Peer,
+    /// Talks only through the router it connects to.
+    Client,
+    /// Routes for its clients and peers (`hwlv router`).
+    Router,
+}
+
+impl Mode {
+    fn as_str(self) -> &'static str {
+        match self {
+            Mode::Peer => "peer",
+            Mode::Client => "client",
+            Mode::Router => "router",
+        }
+    }
+}
+
+/// A zenoh peer configuration listening on `listen` and connecting to `connect`
+/// ([`session_config`]).
 pub fn peer_config(listen: &[String], connect: &[String]) -> anyhow::Result<zenoh::Config> {
+    session_config(Mode::Peer, listen, connect)
+}
+
+/// A zenoh configuration in `mode`, listening on `listen` and connecting to `connect`, multicast
+/// scouting off, with zenoh's default (universal) unicast transport. The low-latency transport
+/// was faster (BENCHMARKS.md) but 2 of about 8 starts never completed their links, so it is
+/// not used. A client does not listen.
+pub fn session_config(
+    mode: Mode,
+    listen: &[String],
+    connect: &[String],
+) -> anyhow::Result<zenoh::Config> {
     let mut c = zenoh::Config::default();
     let json = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
     let set = |c: &mut zenoh::Config, key: &str, value: &str| {
         c.insert_json5(key, value)
             .map_err(|e| anyhow!("zenoh config `{key}` = {value}: {e}"))
     };
-    set(&mut c, "mode", "\"peer\"")?;
+    set(&mut c, "mode", &format!("\"{}\"", mode.as_str()))?;
+    if mode == Mode::Client {
+        // A client started before its router waits for it (10 s), retrying every 50 ms at
+        // first, rather than fail at once.
+        set(&mut c, "connect/timeout_ms", "10000")?;
+        set(
+            &mut c,
+            "connect/retry",
+            r#"{"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}"#,
+        )?;
+    }
     set(&mut c, "scouting/multicast/enabled", "false")?;
     set(&mut c, "listen/endpoints", &json(listen))?;
     set(&mut c, "connect/endpoints", &json(connect))?;

@@ -393,3 +393,56 @@ fn service_and_climb_refuse_bad_arguments_with_the_reason() {
         assert!(stderr(&o).contains(needle), "{args:?}: {}", stderr(&o));
     }
 }
+
+#[test]
+fn bad_launch_files_are_refused_with_what_is_wrong() {
+    let cases: [(&str, &str, &[&str]); 6] = [
+        ("nothing.toml", "robot = \"hwlv1\"\n", &["no [[service]]"]),
+        (
+            "unknown.toml",
+            "[[service]]\nname = \"planer\"\n",
+            &["service 1 (\"planer\")", "unknown service"],
+        ),
+        (
+            "twice.toml",
+            "[[service]]\nname = \"sensing\"\n[[service]]\nname = \"sensing\"\n",
+            &["service 2 (\"sensing\")", "listed twice"],
+        ),
+        (
+            "state.toml",
+            "[[service]]\nname = \"sensing\"\nstate = \"s.json\"\n",
+            &["`state` is for the planner and leg control only"],
+        ),
+        (
+            "typo.toml",
+            "[restart]\nbackof = 1.0\n[[service]]\nname = \"sensing\"\n",
+            &["typo.toml", "backof"],
+        ),
+        (
+            "robot.toml",
+            "robot = \"hwlv 1\"\n[[service]]\nname = \"sensing\"\n",
+            &["robot = \"hwlv 1\"", "only [A-Za-z0-9_-]"],
+        ),
+    ];
+    for (name, text, needles) in cases {
+        let f = scratch(name, text);
+        refused(&["launch", f.to_str().unwrap()], needles);
+    }
+    refused(
+        &["launch", "/nonexistent/host.toml"],
+        &["reading the launch file /nonexistent/host.toml"],
+    );
+    // The services' own refusals come before anything starts.
+    refused(
+        &["service", "sensing", "--state", "s.json"],
+        &["--state and --resume are flags of the planner and leg control"],
+    );
+    refused(
+        &["service", "planner", "--state", "/nonexistent/dir/p.json"],
+        &["the directory /nonexistent/dir does not exist"],
+    );
+    refused(
+        &["service", "planner", "--mode", "client"],
+        &["--mode client needs --connect"],
+    );
+}

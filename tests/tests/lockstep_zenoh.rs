@@ -170,7 +170,7 @@ async fn a_planner_that_starts_late_costs_no_tick() {
     let sensing = start_sensing(&sensing_s, &c, &robot, &None, stop_rx.clone())
         .await
         .unwrap();
-    let control = start_leg_control(&control_s, &c, &robot, &None, stop_rx.clone())
+    let control = start_leg_control(&control_s, &c, &robot, &None, stop_rx.clone(), None)
         .await
         .unwrap();
     let max_wait = Duration::from_millis(200);

@@ -3,7 +3,9 @@
 mod climb;
 mod config_cmd;
 mod inspect;
+mod launch;
 mod plan;
+mod router;
 mod service;
 pub mod sim_cmd;
 
@@ -38,6 +40,11 @@ pub enum Command {
     /// endpoints, or `--zenoh-config`): the plant runs the scenario and reports; the others run
     /// until SIGINT or SIGTERM.
     Service(service::ServiceArgs),
+    /// Start and supervise the services of one host, as a launch file lists them (each its
+    /// own process, restarted with backoff when it dies).
+    Launch(launch::LaunchArgs),
+    /// A zenoh router (router mode, multicast scouting off) for the services of several hosts.
+    Router(router::RouterArgs),
     /// Run the plant alone (servos holding the nominal posture) and report its figures.
     Sim(sim_cmd::SimArgs),
     /// Summarise a Rerun recording (.rrd) of a climb: duration, entities and rows, phases, least
@@ -81,12 +88,19 @@ pub fn load_config(cli: &Cli) -> Result<Config, CliError> {
 
 /// Runs a parsed command, writing its report to `out`.
 pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
+    if std::env::var_os("HWLV_SUPERVISED").is_some() {
+        // Started by `hwlv launch`: stop with it, however it ends.
+        let _ =
+            rustix::process::set_parent_process_death_signal(Some(rustix::process::Signal::TERM));
+    }
     match &cli.command {
         Command::Plan(args) => plan::run(cli, args, out),
         Command::Config(cmd) => config_cmd::run(cli, cmd, out),
         Command::Sim(args) => sim_cmd::run(cli, args, out),
         Command::Climb(args) => climb::run(cli, args, out),
         Command::Service(args) => service::run(cli, args, out),
+        Command::Launch(args) => launch::run(cli, args, out),
+        Command::Router(args) => router::run(args, out),
         Command::Inspect(args) => inspect::run(args, out),
         Command::Bench(args) => crate::bench::run(&load_config(cli)?, args, out),
     }

@@ -24,7 +24,7 @@ use crate::distributed::{
     Interrupt,
 };
 use crate::logger::{open_recorder, Logger};
-use crate::net::peer_config;
+use crate::net::{session_config, Mode};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum ServiceName {
@@ -47,11 +47,22 @@ pub struct CommonArgs {
     /// Endpoints to connect to, e.g. `tcp/192.168.1.10:7447` (repeatable).
     #[arg(long, value_name = "ENDPOINT")]
     pub connect: Vec<String>,
-    /// Endpoints to listen on, e.g. `tcp/0.0.0.0:7447` (repeatable). Default: a free port on
-    /// every interface (`tcp/0.0.0.0:0`), so that the peers that learn of this one (gossip over
-    /// the links they share) can connect to it directly.
+    /// Endpoints to listen on, e.g. `tcp/0.0.0.0:7447` (repeatable). Default for a peer: a
+    /// free port on every interface (`tcp/0.0.0.0:0`), so that the peers that learn of this one
+    /// (gossip over the links they share) can connect to it directly; a client listens on none.
     #[arg(long, value_name = "ENDPOINT")]
     pub listen: Vec<String>,
+    /// `peer` (talk to the other services directly) or `client` (through the router of
+    /// `--connect`, e.g. `hwlv router`).
+    #[arg(long, value_enum, default_value_t = PeerOrClient::Peer)]
+    pub mode: PeerOrClient,
+}
+
+/// The zenoh mode of a service.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum PeerOrClient {
+    Peer,
+    Client,
 }
 
 #[derive(Debug, Args)]
@@ -74,12 +85,12 @@ pub struct ServiceArgs {
     /// rerun+http://127.0.0.1:9876/proxy).
     #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = hwlv_viewer::DEFAULT_VIEWER_URL)]
     pub viewer: Option<String>,
-    /// Planner: save its state to this file as it goes (replaced atomically), so that a
-    /// restart can resume the climb (`--resume`).
+    /// Planner and leg control: save the service's state to this file as it goes (replaced
+    /// atomically), so that a restart can resume the climb (`--resume`).
     #[arg(long, value_name = "FILE")]
     pub state: Option<PathBuf>,
-    /// Planner: start from the state saved in `--state` (after a crash mid-run; `hwlv launch`
-    /// passes it when it restarts a planner).
+    /// Planner and leg control: start from the state saved in `--state` (after a crash mid-run;
+    /// `hwlv launch` passes it when it restarts the service).
     #[arg(long, requires = "state")]
     pub resume: bool,
 }
@@ -98,18 +109,30 @@ fn zenoh_config(common: &CommonArgs) -> Result<zenoh::Config, CliError> {
                     )));
                 }
             }
-            let listen = if common.listen.is_empty() {
-                vec!["tcp/0.0.0.0:0".to_string()]
-            } else {
-                common.listen.clone()
-            };
-            peer_config(&listen, &common.connect).map_err(bad_input)
+            match common.mode {
+                PeerOrClient::Peer => {
+                    let listen = if common.listen.is_empty() {
+                        vec!["tcp/0.0.0.0:0".to_string()]
+                    } else {
+                        common.listen.clone()
+                    };
+                    session_config(Mode::Peer, &listen, &common.connect).map_err(bad_input)
+                }
+                PeerOrClient::Client => {
+                    if common.connect.is_empty() {
+                        return Err(bad_input(anyhow!(
+                            "--mode client needs --connect ENDPOINT (a router)"
+                        )));
+                    }
+                    session_config(Mode::Client, &common.listen, &common.connect).map_err(bad_input)
+                }
+            }
         }
     }
 }
 
 /// Waits for SIGINT or SIGTERM.
-async fn shutdown_signal() -> anyhow::Result<()> {
+pub(super) async fn shutdown_signal() -> anyhow::Result<()> {
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
     tokio::select! {
         r = tokio::signal::ctrl_c() => r?,
@@ -143,9 +166,11 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
             args.service
         )));
     }
-    if args.state.is_some() && args.service != ServiceName::Planner {
+    if args.state.is_some()
+        && ![ServiceName::Planner, ServiceName::LegControl].contains(&args.service)
+    {
         return Err(bad_input(anyhow!(
-            "--state and --resume are flags of the planner, not of the {:?} service",
+            "--state and --resume are flags of the planner and leg control, not of the {:?} service",
             args.service
         )));
     }
@@ -238,7 +263,17 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
                         start_planner(&session, &config, &robot, &faults, stop_rx, saved.as_ref())
                             .await?
                     }
-                    _ => start_leg_control(&session, &config, &robot, &faults, stop_rx).await?,
+                    _ => {
+                        start_leg_control(
+                            &session,
+                            &config,
+                            &robot,
+                            &faults,
+                            stop_rx,
+                            saved.as_ref(),
+                        )
+                        .await?
+                    }
                 };
                 shutdown_signal().await?;
                 let _ = stop_tx.send(true);
