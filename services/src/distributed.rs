@@ -48,6 +48,9 @@ pub struct RunReport {
     pub missed_ticks: u64,
     /// Barriers the lockstep plant sent round the loop because an answer was overdue.
     pub barriers: u64,
+    /// The longest a lockstep tick waited for its joint targets, wall time, s (a link cut or a
+    /// stalled service shows here: sim time stands still meanwhile).
+    pub longest_wait_s: f64,
     /// Phase changes and events, as the planner published them.
     pub phases: Vec<PhaseRecord>,
     pub final_phase: proto::Phase,
@@ -94,6 +97,7 @@ impl RunReport {
             wall_time_s: 0.0,
             missed_ticks: 0,
             barriers: 0,
+            longest_wait_s: 0.0,
             phases: Vec::new(),
             final_phase: proto::Phase::Idle,
             legs_climbed: 0,
@@ -904,6 +908,7 @@ pub async fn run_plant(
                         barrier_after,
                         alive: &alive,
                     };
+                    let waited = Instant::now();
                     fresh = wait
                         .targets(
                             source_ns,
@@ -912,6 +917,8 @@ pub async fn run_plant(
                             &mut report.missed_ticks,
                         )
                         .await?;
+                    report.longest_wait_s =
+                        report.longest_wait_s.max(waited.elapsed().as_secs_f64());
                 }
             }
         }

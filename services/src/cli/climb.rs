@@ -293,6 +293,7 @@ pub fn print_report(
                 "ticks": report.ticks,
                 "missed_ticks": report.missed_ticks,
                 "barriers": report.barriers,
+                "longest_wait_s": report.longest_wait_s,
                 "interrupted": report.interrupted,
                 "outages": report
                     .outages
