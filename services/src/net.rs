@@ -62,6 +62,39 @@ pub fn session_config(
     Ok(c)
 }
 
+/// Mutual TLS for a session of identity `name`, with the certificates of
+/// `deploy/tls/make-certs.sh` in `dir`: `ca.pem`, `NAME.pem`, `NAME-key.pem`. The certificate is
+/// presented both ways (a router listens with it, a client or peer connects with it), so the
+/// router's access control knows the session by its common name. Endpoints are then `tls/...`.
+pub fn with_tls(c: &mut zenoh::Config, dir: &std::path::Path, name: &str) -> anyhow::Result<()> {
+    let file = |f: String| -> anyhow::Result<String> {
+        let p = dir.join(&f);
+        if !p.is_file() {
+            return Err(anyhow!(
+                "TLS: no {} (make the certificates with deploy/tls/make-certs.sh {} {name})",
+                p.display(),
+                dir.display()
+            ));
+        }
+        Ok(serde_json::to_string(&p.display().to_string()).unwrap_or_default())
+    };
+    let ca = file("ca.pem".into())?;
+    let cert = file(format!("{name}.pem"))?;
+    let key = file(format!("{name}-key.pem"))?;
+    for (k, v) in [
+        ("root_ca_certificate", &ca),
+        ("listen_certificate", &cert),
+        ("listen_private_key", &key),
+        ("connect_certificate", &cert),
+        ("connect_private_key", &key),
+        ("enable_mtls", &"true".to_string()),
+    ] {
+        c.insert_json5(&format!("transport/link/tls/{k}"), v)
+            .map_err(|e| anyhow!("zenoh config transport/link/tls/{k}: {e}"))?;
+    }
+    Ok(())
+}
+
 /// A free TCP port on loopback (bound and released; good enough for tests and local runs).
 pub fn free_loopback_port() -> anyhow::Result<u16> {
     let l = std::net::TcpListener::bind("127.0.0.1:0").context("binding a loopback port")?;

@@ -8,11 +8,14 @@
 //! running, since it cannot make the hosts.
 #![allow(clippy::unwrap_used)]
 
-use std::io::{BufRead, BufReader, Read};
-use std::process::{Child, Command, Stdio};
+use std::io::Read;
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use hwlv_protocol as proto;
+
+mod common;
+use common::{stderr_lines as log_of, watch_status, Guard};
 
 fn ip(args: &[&str]) {
     let o = Command::new("ip").args(args).output().unwrap();
@@ -34,16 +37,6 @@ impl Drop for Hosts {
         for n in &self.names {
             let _ = Command::new("ip").args(["netns", "del", n]).output();
         }
-    }
-}
-
-/// A process killed when dropped.
-struct Guard(Child);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
     }
 }
 
@@ -124,19 +117,6 @@ fn launch_in(host: &str, file: &std::path::Path) -> Guard {
     )
 }
 
-/// Collects a child's stderr lines in the background.
-fn log_of(g: &mut Guard) -> std::sync::Arc<std::sync::Mutex<Vec<String>>> {
-    let log: std::sync::Arc<std::sync::Mutex<Vec<String>>> = Default::default();
-    let l = log.clone();
-    let stderr = g.0.stderr.take().unwrap();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            l.lock().unwrap().push(line);
-        }
-    });
-    log
-}
-
 #[test]
 fn three_hosts_climb_and_hold_through_a_cut_link() {
     if !is_root() {
@@ -188,34 +168,8 @@ fn three_hosts_climb_and_hold_through_a_cut_link() {
     let log_a = log_of(&mut launch_a);
 
     // Watch the planner's status from this namespace, through host A's router.
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .enable_all()
-        .build()
-        .unwrap();
-    let robot = proto::RobotId::new("hwlv1").unwrap();
-    let (tx, rx) = std::sync::mpsc::channel::<proto::PlannerStatus>();
-    let _watch = rt.block_on(async {
-        let c = hwlv_services::net::session_config(
-            hwlv_services::net::Mode::Client,
-            &[],
-            &["tcp/10.77.3.1:7447".to_string()],
-        )
-        .unwrap();
-        let s = zenoh::open(c).await.unwrap();
-        let sub = s
-            .declare_subscriber(proto::Stream::PlannerStatus.key(&robot))
-            .callback(move |sample| {
-                if let Ok(proto::Message::PlannerStatus(st)) =
-                    proto::decode(&sample.payload().to_bytes())
-                {
-                    let _ = tx.send(st);
-                }
-            })
-            .await
-            .unwrap();
-        (s, sub)
-    });
+    let watch = watch_status("tcp/10.77.3.1:7447");
+    let rx = &watch.rx;
     // Cut host B's link for 300 ms once the first leg climbs.
     let t0 = Instant::now();
     let cut_at = loop {

@@ -9,30 +9,14 @@
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use hwlv_protocol as proto;
 
-/// Kills the launch when dropped (its services stop with it), so that a failing test leaves no
-/// process behind.
-struct Guard(Child);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
+mod common;
+use common::{free_port, watch_status, Guard};
 
 fn launch_file(dir: &std::path::Path, port: u16, plant_args: &str) -> std::path::PathBuf {
     let text = format!(
@@ -112,34 +96,8 @@ fn services_killed_mid_climb_are_restarted_and_the_climb_succeeds() {
         });
     }
     // Watch the planner's status through the router, as any client on the network could.
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .enable_all()
-        .build()
-        .unwrap();
-    let robot = proto::RobotId::new("hwlv1").unwrap();
-    let (tx, rx) = std::sync::mpsc::channel::<proto::PlannerStatus>();
-    let _session = rt.block_on(async {
-        let c = hwlv_services::net::session_config(
-            hwlv_services::net::Mode::Client,
-            &[],
-            &[format!("tcp/127.0.0.1:{port}")],
-        )
-        .unwrap();
-        let s = zenoh::open(c).await.unwrap();
-        let sub = s
-            .declare_subscriber(proto::Stream::PlannerStatus.key(&robot))
-            .callback(move |sample| {
-                if let Ok(proto::Message::PlannerStatus(st)) =
-                    proto::decode(&sample.payload().to_bytes())
-                {
-                    let _ = tx.send(st);
-                }
-            })
-            .await
-            .unwrap();
-        (s, sub)
-    });
+    let watch = watch_status(&format!("tcp/127.0.0.1:{port}"));
+    let rx = &watch.rx;
     // Kill one service while each of the first three legs presses the face.
     let victims = ["leg-control", "sensing", "planner"];
     let mut killed = 0;

@@ -4,21 +4,14 @@
 //! logger received every tick and, stopped by SIGINT, closed a recording with all of them.
 #![allow(clippy::unwrap_used)]
 
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use hwlv_services::distributed::run_direct;
 use hwlv_sim::{Config, RobotModel, Terrain};
 
-/// Kills the child when dropped, so that a failing test leaves no process behind.
-struct Guard(Child);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
+mod common;
+use common::{free_port, Guard};
 
 fn service(args: &[String]) -> Guard {
     Guard(
@@ -30,14 +23,6 @@ fn service(args: &[String]) -> Guard {
             .spawn()
             .unwrap(),
     )
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 #[test]

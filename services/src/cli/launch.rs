@@ -16,7 +16,8 @@
 //! mode = "client"                 # "peer" (default) or "client"
 //! connect = ["tcp/10.0.0.1:7447"]
 //! listen = []
-//! # config = "zenoh/client.json5" # a zenoh configuration file instead of the three above
+//! tls_dir = "/etc/hwlv/certs"     # mutual TLS (deploy/tls/make-certs.sh); endpoints tls/...
+//! # config = "zenoh/client.json5" # a zenoh configuration file instead of the above
 //!
 //! [restart]
 //! policy = "on-failure"           # "never", "on-failure" (default) or "always"
@@ -61,6 +62,7 @@ struct ZenohSection {
     #[serde(default)]
     listen: Vec<String>,
     config: Option<PathBuf>,
+    tls_dir: Option<PathBuf>,
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
@@ -246,7 +248,7 @@ fn plan(
             .as_ref()
             .or(file.zenoh.config.as_ref())
             .map(|c| resolve(base, c));
-        match zc {
+        match zc.clone() {
             Some(c) => args.extend([
                 if router { "-c" } else { "--zenoh-config" }.to_string(),
                 display(&c),
@@ -268,6 +270,9 @@ fn plan(
                     args.extend(["--listen".into(), e.clone()]);
                 }
             }
+        }
+        if let Some(d) = file.zenoh.tls_dir.as_ref().filter(|_| zc.is_none()) {
+            args.extend(["--tls-dir".into(), display(&resolve(base, d))]);
         }
         if let Some(f) = faults.as_ref().filter(|_| !router) {
             args.extend(["--faults".into(), display(f)]);

@@ -23,14 +23,18 @@ pub struct RouterArgs {
     /// Other routers to connect to (repeatable; without `-c`).
     #[arg(long, value_name = "ENDPOINT")]
     pub connect: Vec<String>,
+    /// Mutual TLS with `ca.pem`, `router.pem` and `router-key.pem` in DIR (without `-c`; access
+    /// control needs a file: `deploy/tls/router.json5`).
+    #[arg(long, value_name = "DIR")]
+    pub tls_dir: Option<PathBuf>,
 }
 
 /// The router's zenoh configuration.
 fn config(args: &RouterArgs) -> Result<zenoh::Config, CliError> {
     if let Some(path) = &args.zenoh_config {
-        if !args.listen.is_empty() || !args.connect.is_empty() {
+        if !args.listen.is_empty() || !args.connect.is_empty() || args.tls_dir.is_some() {
             return Err(bad_input(anyhow!(
-                "-c {} and --listen/--connect: the endpoints go in the file",
+                "-c {} and --listen/--connect/--tls-dir: those settings go in the file",
                 path.display()
             )));
         }
@@ -43,7 +47,12 @@ fn config(args: &RouterArgs) -> Result<zenoh::Config, CliError> {
     } else {
         args.listen.clone()
     };
-    crate::net::session_config(crate::net::Mode::Router, &listen, &args.connect).map_err(bad_input)
+    let mut c = crate::net::session_config(crate::net::Mode::Router, &listen, &args.connect)
+        .map_err(bad_input)?;
+    if let Some(dir) = &args.tls_dir {
+        crate::net::with_tls(&mut c, dir, "router").map_err(bad_input)?;
+    }
+    Ok(c)
 }
 
 pub fn run(args: &RouterArgs, out: &mut dyn Write) -> Result<(), CliError> {

@@ -56,6 +56,11 @@ pub struct CommonArgs {
     /// `--connect`, e.g. `hwlv router`).
     #[arg(long, value_enum, default_value_t = PeerOrClient::Peer)]
     pub mode: PeerOrClient,
+    /// Mutual TLS with the certificates of `deploy/tls/make-certs.sh` in DIR: `ca.pem` and this
+    /// service's own `NAME.pem`, `NAME-key.pem` (NAME: plant, sensing, leg-control, planner,
+    /// logger), by which the router's access control knows it. Endpoints are then `tls/...`.
+    #[arg(long, value_name = "DIR")]
+    pub tls_dir: Option<PathBuf>,
 }
 
 /// The zenoh mode of a service.
@@ -95,9 +100,25 @@ pub struct ServiceArgs {
     pub resume: bool,
 }
 
-/// The zenoh configuration of one service: a file, or a peer with multicast scouting off on
-/// the given endpoints.
-fn zenoh_config(common: &CommonArgs) -> Result<zenoh::Config, CliError> {
+/// The zenoh configuration of one service: a file, or a peer or client with multicast scouting
+/// off on the given endpoints (with mutual TLS under `--tls-dir`).
+fn zenoh_config(common: &CommonArgs, service: ServiceName) -> Result<zenoh::Config, CliError> {
+    let mut c = flag_config(common)?;
+    if let Some(dir) = &common.tls_dir {
+        if common.zenoh_config.is_some() {
+            return Err(bad_input(anyhow!(
+                "--tls-dir and --zenoh-config: put the TLS settings in the file"
+            )));
+        }
+        let name = service
+            .to_possible_value()
+            .map_or_else(String::new, |v| v.get_name().to_string());
+        crate::net::with_tls(&mut c, dir, &name).map_err(bad_input)?;
+    }
+    Ok(c)
+}
+
+fn flag_config(common: &CommonArgs) -> Result<zenoh::Config, CliError> {
     match &common.zenoh_config {
         Some(path) => zenoh::Config::from_file(path)
             .map_err(|e| bad_input(anyhow!("zenoh configuration {}: {e}", path.display()))),
@@ -148,7 +169,7 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
         config.robot.id = id.clone();
     }
     let robot = proto::RobotId::new(config.robot.id.clone()).map_err(bad_input)?;
-    let zc = zenoh_config(&args.common)?;
+    let zc = zenoh_config(&args.common, args.service)?;
     let terrain = match args.service {
         ServiceName::Plant | ServiceName::Logger => Some(args.scenario.terrain(&config)?),
         _ => None,

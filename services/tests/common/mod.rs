@@ -1,0 +1,84 @@
+//! What the process tests share: a child killed on drop, a free port, a child's stderr
+//! collected, and the planner's status watched through a router as any client could.
+#![allow(dead_code, clippy::unwrap_used)]
+
+use std::io::{BufRead, BufReader};
+use std::process::Child;
+use std::sync::{mpsc, Arc, Mutex};
+
+use hwlv_protocol as proto;
+
+/// Kills the child when dropped, so that a failing test leaves no process behind (a launch's
+/// services stop with it).
+pub struct Guard(pub Child);
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// The child's stderr lines as they come (collected by a thread).
+pub fn stderr_lines(g: &mut Guard) -> Arc<Mutex<Vec<String>>> {
+    let log: Arc<Mutex<Vec<String>>> = Arc::default();
+    let l = log.clone();
+    let stderr = g.0.stderr.take().unwrap();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            l.lock().unwrap().push(line);
+        }
+    });
+    log
+}
+
+/// The planner status of robot `hwlv1`, received by a zenoh client of the router at `endpoint`.
+pub struct StatusWatch {
+    pub rx: mpsc::Receiver<proto::PlannerStatus>,
+    _session: (zenoh::Session, zenoh::pubsub::Subscriber<()>),
+    _rt: tokio::runtime::Runtime,
+}
+
+pub fn watch_status(endpoint: &str) -> StatusWatch {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .unwrap();
+    let robot = proto::RobotId::new("hwlv1").unwrap();
+    let (tx, rx) = mpsc::channel();
+    let session = rt.block_on(async {
+        let c = hwlv_services::net::session_config(
+            hwlv_services::net::Mode::Client,
+            &[],
+            &[endpoint.to_string()],
+        )
+        .unwrap();
+        let s = zenoh::open(c).await.unwrap();
+        let sub = s
+            .declare_subscriber(proto::Stream::PlannerStatus.key(&robot))
+            .callback(move |sample| {
+                if let Ok(proto::Message::PlannerStatus(st)) =
+                    proto::decode(&sample.payload().to_bytes())
+                {
+                    let _ = tx.send(st);
+                }
+            })
+            .await
+            .unwrap();
+        (s, sub)
+    });
+    StatusWatch {
+        rx,
+        _session: session,
+        _rt: rt,
+    }
+}
