@@ -447,8 +447,7 @@ pub fn run(cli: &Cli, args: &LaunchArgs, _out: &mut dyn Write) -> Result<(), Cli
         let now = Instant::now();
         for i in 0..services.len() {
             let s = &mut services[i];
-            if let Some(at) = s.restart_at.filter(|at| *at <= now) {
-                let _ = at;
+            if s.restart_at.is_some_and(|at| at <= now) {
                 s.restart_at = None;
                 if let Err(e) = s.spawn(&exe) {
                     eprintln!("launch: {e:#}");
