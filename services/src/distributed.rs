@@ -20,7 +20,7 @@ use hwlv_sim::{Config, Plant, Terrain};
 
 use crate::alive::{declare_alive, watch_alive, Alive};
 use crate::checkpoint::{load_leg_control, load_planner, Checkpoint, SavedState};
-use crate::faults::{FaultCount, Faults};
+use crate::faults::{FaultCount, Faults, Held};
 use crate::inbox::{Inbox, InboxCounts, Received};
 use crate::leg_control::{BarrierJoin, CommandPairing, LegControl, StateClock};
 use crate::logger::{Logger, LoggerCounts};
@@ -36,6 +36,28 @@ pub struct PhaseRecord {
     pub leg: Option<hwlv_sim::LegId>,
     pub phase: proto::Phase,
     pub event: String,
+}
+
+/// What a service's task counted by its end.
+#[derive(Clone, Debug, Default)]
+pub struct ServiceCounts {
+    /// What its [`Inbox`] refused and dropped.
+    pub inbox: InboxCounts,
+    /// Leg control: states answered with the commands of the state before, theirs lost
+    /// ([`CommandPairing::held`]).
+    pub held_commands: u64,
+    /// Leg control: states answered by holding the posture, the planner's commands stale
+    /// ([`CommandPairing::stale_holds`]).
+    pub stale_holds: u64,
+}
+
+impl From<InboxCounts> for ServiceCounts {
+    fn from(inbox: InboxCounts) -> ServiceCounts {
+        ServiceCounts {
+            inbox,
+            ..Default::default()
+        }
+    }
 }
 
 /// How a run ended.
@@ -66,6 +88,10 @@ pub struct RunReport {
     pub faults: Vec<(proto::Stream, FaultCount)>,
     /// Services of the loop whose liveliness token the plant saw withdrawn, in order.
     pub outages: Vec<Outage>,
+    /// Leg control's answers without their own commands (in-process runs): with the commands
+    /// held from the state before, and holding the posture once they were stale.
+    pub held_commands: u64,
+    pub stale_holds: u64,
 }
 
 /// A service of the loop gone (its liveliness token withdrawn: the process died or its links
@@ -98,6 +124,8 @@ impl RunReport {
             missed_ticks: 0,
             barriers: 0,
             longest_wait_s: 0.0,
+            held_commands: 0,
+            stale_holds: 0,
             phases: Vec::new(),
             final_phase: proto::Phase::Idle,
             legs_climbed: 0,
@@ -112,6 +140,13 @@ impl RunReport {
     /// Adds what one service refused and dropped.
     pub fn add_inputs(&mut self, service: &'static str, c: &InboxCounts) {
         self.inputs.entry(service).or_default().merge(c);
+    }
+
+    /// A service's counts at its end.
+    pub fn add_service(&mut self, service: &'static str, c: &ServiceCounts) {
+        self.add_inputs(service, &c.inbox);
+        self.held_commands += c.held_commands;
+        self.stale_holds += c.stale_holds;
     }
 
     /// The planner's status of one tick: phase, events, and the ground truth it stood on.
@@ -200,6 +235,8 @@ struct Outlet {
     publisher: zenoh::pubsub::Publisher<'static>,
     stream: proto::Stream,
     faults: FaultLayer,
+    /// What the fault layer holds back (delayed, reordered) for this publisher.
+    held: std::sync::Mutex<Held>,
 }
 
 async fn publisher(
@@ -222,6 +259,7 @@ async fn publisher(
         publisher,
         stream,
         faults: faults.clone().filter(|f| f.touches(stream)),
+        held: Default::default(),
     })
 }
 
@@ -252,7 +290,9 @@ async fn put(o: &Outlet, msg: &proto::Message) -> anyhow::Result<()> {
     let bytes = proto::encode(msg);
     let payloads = match &o.faults {
         Some(f) if !matches!(msg, proto::Message::Barrier(_)) => {
-            f.apply(o.stream, msg.header().seq, msg.header().sim_time_ns, bytes)
+            let mut held = o.held.lock().unwrap_or_else(|e| e.into_inner());
+            let h = msg.header();
+            f.apply(&mut held, o.stream, h.seq, h.sim_time_ns, bytes)
         }
         _ => vec![bytes],
     };
@@ -277,7 +317,7 @@ async fn spawn_responder(
     faults: &FaultLayer,
     mut stop: watch::Receiver<bool>,
     mut handle: impl FnMut(proto::Message) -> Vec<(usize, proto::Message)> + Send + 'static,
-) -> anyhow::Result<tokio::task::JoinHandle<InboxCounts>> {
+) -> anyhow::Result<tokio::task::JoinHandle<ServiceCounts>> {
     let (sub, mut rx) = subscribe(session, input.key(&robot)).await?;
     let mut inbox = Inbox::new(inbox_name(service), &robot);
     let mut outs = Vec::with_capacity(outputs.len());
@@ -292,7 +332,7 @@ async fn spawn_responder(
         }
         // Alive once it can serve.
         let Ok(_token) = declare_alive(&session, &robot, service).await else {
-            return inbox.counts();
+            return inbox.counts().into();
         };
         loop {
             tokio::select! {
@@ -310,12 +350,12 @@ async fn spawn_responder(
                     };
                     for (i, reply) in replies {
                         let Some(out) = outs.get(i) else { continue };
-                        if put(out, &reply).await.is_err() { return inbox.counts() }
+                        if put(out, &reply).await.is_err() { return inbox.counts().into() }
                     }
                 }
             }
         }
-        inbox.counts()
+        inbox.counts().into()
     }))
 }
 
@@ -334,7 +374,7 @@ pub async fn start_sensing(
     robot: &proto::RobotId,
     faults: &FaultLayer,
     stop: watch::Receiver<bool>,
-) -> anyhow::Result<tokio::task::JoinHandle<InboxCounts>> {
+) -> anyhow::Result<tokio::task::JoinHandle<ServiceCounts>> {
     let mut core = Sensing::new(config);
     spawn_responder(
         session,
@@ -366,7 +406,7 @@ pub async fn start_planner(
     faults: &FaultLayer,
     stop: watch::Receiver<bool>,
     saved: Option<&SavedState>,
-) -> anyhow::Result<tokio::task::JoinHandle<InboxCounts>> {
+) -> anyhow::Result<tokio::task::JoinHandle<ServiceCounts>> {
     let mut core = match saved {
         Some(SavedState { path, resume: true }) if path.exists() => load_planner(path, config)?,
         _ => GaitPlanner::new(config)?,
@@ -423,7 +463,7 @@ pub async fn start_leg_control(
     faults: &FaultLayer,
     mut stop: watch::Receiver<bool>,
     saved: Option<&SavedState>,
-) -> anyhow::Result<tokio::task::JoinHandle<InboxCounts>> {
+) -> anyhow::Result<tokio::task::JoinHandle<ServiceCounts>> {
     let (sub_s, mut rx_s) = subscribe(session, proto::Stream::SensingState.key(robot)).await?;
     let (sub_c, mut rx_c) = subscribe(session, proto::Stream::LegCommands.key(robot)).await?;
     let out = publisher(session, robot, proto::Stream::JointTargets, faults).await?;
@@ -434,6 +474,7 @@ pub async fn start_leg_control(
     let mut checkpoint = saved.map(|s| Checkpoint::new(&s.path));
     let mut inbox = Inbox::new("leg-control", robot);
     let tick_s = config.sim.time_step_s;
+    let stale_s = config.control.command_stale_s;
     let mut clock = StateClock::default();
     // The planner gone: leg control holds the posture on its own.
     let (alive_sub, mut alive) = watch_alive(session, robot).await?;
@@ -442,10 +483,15 @@ pub async fn start_leg_control(
     Ok(tokio::spawn(async move {
         let (_a, _b, _c) = (sub_s, sub_c, alive_sub);
         wait_matched(&out.publisher).await;
-        let Ok(_token) = declare_alive(&session, &robot, proto::Service::LegControl).await else {
-            return inbox.counts();
+        let mut pairing = CommandPairing::with_stale(stale_s);
+        let counts = |inbox: &Inbox, pairing: &CommandPairing| ServiceCounts {
+            inbox: inbox.counts(),
+            held_commands: pairing.held(),
+            stale_holds: pairing.stale_holds(),
         };
-        let mut pairing = CommandPairing::default();
+        let Ok(_token) = declare_alive(&session, &robot, proto::Service::LegControl).await else {
+            return counts(&inbox, &pairing);
+        };
         let mut barriers = BarrierJoin::default();
         loop {
             let planner_lost = alive.borrow().lost(proto::Service::Planner);
@@ -506,17 +552,17 @@ pub async fn start_leg_control(
                     .await
                     .is_err()
                 {
-                    return inbox.counts();
+                    return counts(&inbox, &pairing);
                 }
             }
             // After every answer it settled.
             if let Some(b) = settled {
                 if put(&out, &proto::Message::Barrier(b)).await.is_err() {
-                    return inbox.counts();
+                    return counts(&inbox, &pairing);
                 }
             }
         }
-        inbox.counts()
+        counts(&inbox, &pairing)
     }))
 }
 
@@ -1097,7 +1143,7 @@ pub async fn run_in_process(
             tokio::time::timeout(Duration::from_secs(2), t).await,
             &mut report,
         ) {
-            r.add_inputs(name, &counts);
+            r.add_service(name, &counts);
         }
     }
     if let Ok(r) = &mut report {
@@ -1188,7 +1234,7 @@ pub fn run_direct_observed(
     let wall = Instant::now();
     // Leg control answers each state with the commands of the state before, and the plant
     // applies the targets of the tick before, as over zenoh.
-    let mut pairing = CommandPairing::default();
+    let mut pairing = CommandPairing::with_stale(config.control.command_stale_s);
     let mut delay = TargetDelay::default();
     for _ in 0..steps {
         let readings = plant.sensors();

@@ -1,5 +1,6 @@
 //! Fault injection between the services and zenoh: per stream, drop messages at random or in
-//! outages, send them twice, or corrupt a byte. Every decision is a function of the seed, the
+//! outages, send them twice, corrupt a byte, delay them (with jitter), or hold one back behind
+//! the next (reordering). Every decision is a function of the seed, the
 //! stream and the sim time the message is about (no clock, no shared random state; sequence
 //! numbers would not do: how many messages a service sent while the others came up depends on
 //! timing), so a lockstep run with faults is reproducible and the services of one run, in one
@@ -20,7 +21,19 @@
 //! duplicate = 0.0            # probability that it is sent twice
 //! corrupt = 0.0              # probability that one of its bytes is flipped
 //! outages = [[12.0, 0.3]]    # [start, duration] in sim time, s: nothing is sent
+//! delay_ms = 0.0             # every message held this long (sim time) before it is sent
+//! jitter_ms = 0.0            # and a further uniform [0, jitter) (messages may overtake)
+//! reorder = 0.0              # probability that it is held back and sent after the next one
 //! ```
+//!
+//! Delays are in sim time, and a held message goes out with the first message of its stream
+//! published at or after its release (before it), so a delay takes effect at the granularity of
+//! the stream's period (the control rate for the loop's streams). In lockstep the loop waits for
+//! nothing that is held: a delayed message on the loop's path costs the ticks it is late for, and
+//! arrives after the loop moved on (the receiver takes it if nothing newer came first, and drops
+//! it as stale otherwise). A delayed message a newer one overtook, or one held behind the next,
+//! is what reordering means on the wire. Start-up messages (sim time 0) are never held: the
+//! loop answers them before its stream says anything more.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -40,6 +53,12 @@ struct FileRule {
     corrupt: f64,
     #[serde(default)]
     outages: Vec<[f64; 2]>,
+    #[serde(default)]
+    delay_ms: f64,
+    #[serde(default)]
+    jitter_ms: f64,
+    #[serde(default)]
+    reorder: f64,
 }
 
 #[derive(Debug, Deserialize)]
@@ -58,6 +77,12 @@ pub struct StreamFaults {
     pub corrupt: f64,
     /// `[start, end)` in sim time, ns.
     pub outages_ns: Vec<(u64, u64)>,
+    /// Every message held this long (sim time), ns.
+    pub delay_ns: u64,
+    /// And a further uniform `[0, jitter)`, ns.
+    pub jitter_ns: u64,
+    /// Probability that a message is held back behind the next one of its stream.
+    pub reorder: f64,
 }
 
 /// What the layer did, per stream (in [`proto::Stream::ALL`] order).
@@ -66,6 +91,8 @@ pub struct FaultCounters {
     dropped: [AtomicU64; 6],
     duplicated: [AtomicU64; 6],
     corrupted: [AtomicU64; 6],
+    delayed: [AtomicU64; 6],
+    reordered: [AtomicU64; 6],
 }
 
 /// A snapshot of [`FaultCounters`] for one stream.
@@ -74,6 +101,31 @@ pub struct FaultCount {
     pub dropped: u64,
     pub duplicated: u64,
     pub corrupted: u64,
+    /// Messages held for a delay (fixed or jitter) before they were sent.
+    pub delayed: u64,
+    /// Messages held back behind the next one of their stream.
+    pub reordered: u64,
+}
+
+/// What a stream's outlet holds back for later ([`Faults::apply`]): one per publisher.
+#[derive(Debug, Default)]
+pub struct Held {
+    /// Delayed: release sim time (ns), order of arrival, payload.
+    delayed: Vec<(u64, u64, Vec<u8>)>,
+    /// To go out right after the next message of the stream.
+    behind_next: Vec<Vec<u8>>,
+    arrivals: u64,
+}
+
+impl Held {
+    /// Messages held now.
+    pub fn len(&self) -> usize {
+        self.delayed.len() + self.behind_next.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
 }
 
 /// A seeded fault plan for every stream of a robot.
@@ -103,58 +155,118 @@ impl Faults {
     /// Parses a fault file; `origin` names it in errors.
     pub fn from_toml(text: &str, origin: &str) -> Result<Faults, String> {
         let file: FaultFile = toml::from_str(text).map_err(|e| format!("{origin}: {e}"))?;
-        let mut f = Faults {
-            seed: file.seed,
-            ..Default::default()
-        };
+        let mut f = Faults::default().with_seed(file.seed);
         for (n, r) in file.rule.iter().enumerate() {
-            let at = format!("{origin}: rule {} (stream {:?})", n + 1, r.stream);
-            let targets: Vec<usize> = if r.stream == "*" {
-                (0..6).collect()
-            } else {
-                match proto::Stream::ALL
-                    .iter()
-                    .position(|s| s.suffix() == r.stream)
-                {
-                    Some(i) => vec![i],
-                    None => {
-                        let known: Vec<&str> =
-                            proto::Stream::ALL.iter().map(|s| s.suffix()).collect();
-                        return Err(format!(
-                            "{at}: no such stream; the streams are {} (or \"*\")",
-                            known.join(", ")
-                        ));
-                    }
-                }
-            };
-            for (name, p) in [
-                ("drop", r.drop),
-                ("duplicate", r.duplicate),
-                ("corrupt", r.corrupt),
-            ] {
-                if !(0.0..=1.0).contains(&p) {
-                    return Err(format!("{at}: {name} = {p} is not a probability in [0, 1]"));
-                }
-            }
-            let mut outages = Vec::new();
-            for [start, dur] in &r.outages {
-                if !(start.is_finite() && *start >= 0.0 && dur.is_finite() && *dur > 0.0) {
-                    return Err(format!(
-                        "{at}: outage [{start}, {dur}] needs a start ≥ 0 s and a duration > 0 s"
-                    ));
-                }
-                let s = (start * 1e9).round() as u64;
-                outages.push((s, s + (dur * 1e9).round() as u64));
-            }
-            for i in targets {
-                let sf = &mut f.streams[i];
-                sf.drop = r.drop;
-                sf.duplicate = r.duplicate;
-                sf.corrupt = r.corrupt;
-                sf.outages_ns.extend(outages.iter().copied());
-            }
+            f.add_rule(
+                r,
+                &format!("{origin}: rule {} (stream {:?})", n + 1, r.stream),
+            )?;
         }
         Ok(f)
+    }
+
+    /// The same faults under another seed.
+    pub fn with_seed(self, seed: u64) -> Faults {
+        Faults { seed, ..self }
+    }
+
+    /// Adds a rule given on the command line: `STREAM:KEY=VALUE,...`, with the keys of a fault
+    /// file's rule, and an outage as `outage=START+DURATION` (s; repeatable).
+    pub fn add_rule_arg(&mut self, arg: &str) -> Result<(), String> {
+        let at = format!("--fault {arg:?}");
+        let (stream, settings) = arg.rsplit_once(':').ok_or_else(|| {
+            format!("{at}: expected STREAM:KEY=VALUE,... (e.g. plant/sensors:drop=0.2)")
+        })?;
+        let mut text = format!("stream = {stream:?}\n");
+        let mut outages = Vec::new();
+        for kv in settings.split(',').filter(|kv| !kv.trim().is_empty()) {
+            let (k, v) = kv
+                .split_once('=')
+                .ok_or_else(|| format!("{at}: {kv:?} is not KEY=VALUE"))?;
+            let (k, v) = (k.trim(), v.trim());
+            if k == "outage" {
+                let (start, dur) = v
+                    .split_once('+')
+                    .ok_or_else(|| format!("{at}: outage={v} is not START+DURATION (s)"))?;
+                let num = |x: &str| {
+                    x.trim()
+                        .parse::<f64>()
+                        .map_err(|_| format!("{at}: outage={v}: {x:?} is not a number"))
+                };
+                outages.push(format!("[{:?}, {:?}]", num(start)?, num(dur)?));
+            } else {
+                let num: f64 = v
+                    .parse()
+                    .map_err(|_| format!("{at}: {k}={v}: {v:?} is not a number"))?;
+                text.push_str(&format!("{k} = {num:?}\n"));
+            }
+        }
+        if !outages.is_empty() {
+            text.push_str(&format!("outages = [{}]\n", outages.join(", ")));
+        }
+        let rule: FileRule = toml::from_str(&text).map_err(|e| format!("{at}: {e}"))?;
+        self.add_rule(&rule, &at)
+    }
+
+    /// Applies one rule to its streams; `at` names it in errors.
+    fn add_rule(&mut self, r: &FileRule, at: &str) -> Result<(), String> {
+        let targets: Vec<usize> = if r.stream == "*" {
+            (0..6).collect()
+        } else {
+            match proto::Stream::ALL
+                .iter()
+                .position(|s| s.suffix() == r.stream)
+            {
+                Some(i) => vec![i],
+                None => {
+                    let known: Vec<&str> = proto::Stream::ALL.iter().map(|s| s.suffix()).collect();
+                    return Err(format!(
+                        "{at}: no such stream; the streams are {} (or \"*\")",
+                        known.join(", ")
+                    ));
+                }
+            }
+        };
+        for (name, p) in [
+            ("drop", r.drop),
+            ("duplicate", r.duplicate),
+            ("corrupt", r.corrupt),
+            ("reorder", r.reorder),
+        ] {
+            if !(0.0..=1.0).contains(&p) {
+                return Err(format!("{at}: {name} = {p} is not a probability in [0, 1]"));
+            }
+        }
+        // At most a minute: a longer delay is an outage.
+        for (name, ms) in [("delay_ms", r.delay_ms), ("jitter_ms", r.jitter_ms)] {
+            if !(ms.is_finite() && (0.0..=60_000.0).contains(&ms)) {
+                return Err(format!(
+                    "{at}: {name} = {ms} is not a time in [0, 60000] ms"
+                ));
+            }
+        }
+        let ms_ns = |ms: f64| (ms * 1e6).round() as u64;
+        let mut outages = Vec::new();
+        for [start, dur] in &r.outages {
+            if !(start.is_finite() && *start >= 0.0 && dur.is_finite() && *dur > 0.0) {
+                return Err(format!(
+                    "{at}: outage [{start}, {dur}] needs a start ≥ 0 s and a duration > 0 s"
+                ));
+            }
+            let s = (start * 1e9).round() as u64;
+            outages.push((s, s + (dur * 1e9).round() as u64));
+        }
+        for i in targets {
+            let sf = &mut self.streams[i];
+            sf.drop = r.drop;
+            sf.duplicate = r.duplicate;
+            sf.corrupt = r.corrupt;
+            sf.outages_ns.extend(outages.iter().copied());
+            sf.delay_ns = ms_ns(r.delay_ms);
+            sf.jitter_ns = ms_ns(r.jitter_ms);
+            sf.reorder = r.reorder;
+        }
+        Ok(())
     }
 
     /// Reads and parses a fault file.
@@ -170,10 +282,13 @@ impl Faults {
         (h >> 11) as f64 / (1u64 << 53) as f64
     }
 
-    /// The payloads to send for one encoded message of `stream` (`seq`, sim time `t_ns`):
-    /// none, the payload, it twice, or a copy with one byte flipped. Counted.
+    /// The payloads to send now, in order, for one encoded message of `stream` (`seq`, sim time
+    /// `t_ns`), given what this stream's outlet holds (`held`): first the delayed messages due
+    /// by `t_ns`, then this one (none, once, twice, or with one byte flipped) unless it is itself
+    /// delayed or held back, then the message held back behind this one. Counted.
     pub fn apply(
         &self,
+        held: &mut Held,
         stream: proto::Stream,
         seq: u64,
         t_ns: u64,
@@ -182,6 +297,12 @@ impl Faults {
         let i = stream_index(stream);
         let sf = &self.streams[i];
         let c = &self.counters;
+        // Due: delayed ones whose time has come, in the order of their release.
+        let mut out = Vec::new();
+        held.delayed.sort_by_key(|(at, n, _)| (*at, *n));
+        let due = held.delayed.partition_point(|(at, _, _)| *at <= t_ns);
+        out.extend(held.delayed.drain(..due).map(|(_, _, p)| p));
+        let behind = std::mem::take(&mut held.behind_next);
         // One message of a stream per sim time, but for the start-up republications.
         let seq = if t_ns == 0 {
             seq
@@ -191,7 +312,8 @@ impl Faults {
         let out_of_service = sf.outages_ns.iter().any(|(a, b)| (*a..*b).contains(&t_ns));
         if out_of_service || self.uniform(i, seq, 1) < sf.drop {
             c.dropped[i].fetch_add(1, Ordering::Relaxed);
-            return Vec::new();
+            out.extend(behind);
+            return out;
         }
         let mut payload = payload;
         if self.uniform(i, seq, 2) < sf.corrupt && !payload.is_empty() {
@@ -199,11 +321,30 @@ impl Faults {
             payload[at] ^= 1 << (mix(seq) % 8);
             c.corrupted[i].fetch_add(1, Ordering::Relaxed);
         }
+        let mut these = vec![payload];
         if self.uniform(i, seq, 3) < sf.duplicate {
             c.duplicated[i].fetch_add(1, Ordering::Relaxed);
-            return vec![payload.clone(), payload];
+            these.push(these[0].clone());
         }
-        vec![payload]
+        let delay = sf.delay_ns + (self.uniform(i, seq, 5) * sf.jitter_ns as f64) as u64;
+        // Start-up messages (sim time 0, republished until the loop answers) are never held:
+        // nothing of their stream may come after them until they are answered.
+        if t_ns == 0 {
+            out.extend(these);
+        } else if delay > 0 {
+            c.delayed[i].fetch_add(1, Ordering::Relaxed);
+            for p in these {
+                held.arrivals += 1;
+                held.delayed.push((t_ns + delay, held.arrivals, p));
+            }
+        } else if self.uniform(i, seq, 6) < sf.reorder {
+            c.reordered[i].fetch_add(1, Ordering::Relaxed);
+            held.behind_next = these;
+        } else {
+            out.extend(these);
+        }
+        out.extend(behind);
+        out
     }
 
     /// Whether any fault is configured for `stream`.
@@ -219,6 +360,8 @@ impl Faults {
             dropped: c.dropped[i].load(Ordering::Relaxed),
             duplicated: c.duplicated[i].load(Ordering::Relaxed),
             corrupted: c.corrupted[i].load(Ordering::Relaxed),
+            delayed: c.delayed[i].load(Ordering::Relaxed),
+            reordered: c.reordered[i].load(Ordering::Relaxed),
         }
     }
 }
@@ -235,10 +378,17 @@ mod tests {
         let a = Faults::from_toml(text, "t").unwrap();
         let b = Faults::from_toml(text, "t").unwrap();
         let sent = |f: &Faults| -> Vec<bool> {
+            let mut held = Held::default();
             (0..10_000)
                 .map(|seq| {
-                    !f.apply(Stream::PlantSensors, seq, seq * 1_000_000, vec![1])
-                        .is_empty()
+                    !f.apply(
+                        &mut held,
+                        Stream::PlantSensors,
+                        seq,
+                        seq * 1_000_000,
+                        vec![1],
+                    )
+                    .is_empty()
                 })
                 .collect()
         };
@@ -249,7 +399,10 @@ mod tests {
         assert_eq!(a.count(Stream::PlantSensors).dropped, dropped as u64);
         // Other streams are untouched.
         assert!(!a.touches(Stream::JointTargets));
-        assert_eq!(a.apply(Stream::JointTargets, 3, 0, vec![9]), vec![vec![9]]);
+        assert_eq!(
+            a.apply(&mut Held::default(), Stream::JointTargets, 3, 0, vec![9]),
+            vec![vec![9]]
+        );
         // Another seed drops other messages.
         let c = Faults::from_toml(&text.replace("seed = 7", "seed = 8"), "t").unwrap();
         assert_ne!(sent(&c), sa);
@@ -261,12 +414,16 @@ mod tests {
                     outages = [[1.0, 0.3]]\n";
         let f = Faults::from_toml(text, "t").unwrap();
         let s = Stream::JointTargets;
+        let mut held = Held::default();
         assert!(
-            f.apply(s, 1, 1_000_000_000, vec![0; 8]).is_empty(),
+            f.apply(&mut held, s, 1, 1_000_000_000, vec![0; 8])
+                .is_empty(),
             "in the outage"
         );
-        assert!(f.apply(s, 2, 1_299_000_000, vec![0; 8]).is_empty());
-        let out = f.apply(s, 3, 1_300_000_000, vec![0; 8]);
+        assert!(f
+            .apply(&mut held, s, 2, 1_299_000_000, vec![0; 8])
+            .is_empty());
+        let out = f.apply(&mut held, s, 3, 1_300_000_000, vec![0; 8]);
         assert_eq!(out.len(), 2, "after it: sent twice");
         assert_eq!(out[0], out[1]);
         assert_eq!(
@@ -279,9 +436,104 @@ mod tests {
             FaultCount {
                 dropped: 2,
                 duplicated: 1,
-                corrupted: 1
+                corrupted: 1,
+                ..Default::default()
             }
         );
+    }
+
+    /// The messages of a 1 kHz stream, 0..n ms, through `f`: what went out at each publication.
+    fn run(f: &Faults, n: u64) -> Vec<Vec<u8>> {
+        let mut held = Held::default();
+        (1..=n)
+            .map(|k| {
+                f.apply(
+                    &mut held,
+                    Stream::SensingState,
+                    k,
+                    k * 1_000_000,
+                    vec![k as u8],
+                )
+                .concat()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_delay_sends_each_message_with_the_first_publication_after_it() {
+        let f =
+            Faults::from_toml("seed = 1\n[[rule]]\nstream = \"*\"\ndelay_ms = 3.0\n", "t").unwrap();
+        let out = run(&f, 10);
+        // Message k goes out with message k + 3, before it (which is itself held).
+        assert!(out[..3].iter().all(|p| p.is_empty()));
+        for (k, sent) in out.iter().enumerate().skip(3) {
+            assert_eq!(*sent, vec![(k - 2) as u8], "publication {}", k + 1);
+        }
+        assert_eq!(f.count(Stream::SensingState).delayed, 10);
+    }
+
+    #[test]
+    fn jitter_and_reordering_overtake_but_lose_nothing_and_repeat() {
+        let text = "seed = 3\n[[rule]]\nstream = \"sensing/state\"\njitter_ms = 4.0\n\
+                    [[rule]]\nstream = \"plant/sensors\"\nreorder = 0.3\n";
+        let f = Faults::from_toml(text, "t").unwrap();
+        let order = run(&f, 200).concat();
+        // Every message but those still held at the end, each once, some out of order.
+        assert!(order.len() > 195, "{}", order.len());
+        let mut sorted = order.clone();
+        sorted.sort_unstable();
+        sorted.dedup();
+        assert_eq!(sorted.len(), order.len(), "nothing twice");
+        let overtaken = order.windows(2).filter(|w| w[0] > w[1]).count();
+        assert!(overtaken > 20, "{overtaken} overtaken");
+        assert_eq!(
+            run(&f, 200).concat(),
+            order,
+            "the same seed, the same order"
+        );
+        // Reordering: a message held back goes out right after the next one.
+        let mut held = Held::default();
+        let s = Stream::PlantSensors;
+        let mut sent = Vec::new();
+        for k in 1..=200u64 {
+            sent.extend(f.apply(&mut held, s, k, k * 1_000_000, vec![k as u8]));
+        }
+        let swapped = sent.windows(2).filter(|w| w[0][0] > w[1][0]).count() as u64;
+        let c = f.count(s);
+        assert!((40..80).contains(&c.reordered), "{c:?}");
+        // A run of held-back messages shifts by one each: every swap is a reordered message.
+        assert!(
+            swapped > 0 && swapped <= c.reordered,
+            "{swapped} swaps, {c:?}"
+        );
+        assert!(sent.len() as u64 >= 199);
+    }
+
+    #[test]
+    fn rules_on_the_command_line_are_rules_of_a_file() {
+        let file = "seed = 9\n[[rule]]\nstream = \"plant/sensors\"\ndrop = 0.2\n\
+                    outages = [[1.5, 0.25]]\njitter_ms = 2.0\n";
+        let a = Faults::from_toml(file, "f").unwrap();
+        let mut b = Faults::default().with_seed(9);
+        b.add_rule_arg("plant/sensors:drop=0.2,outage=1.5+0.25,jitter_ms=2")
+            .unwrap();
+        assert_eq!(a.streams, b.streams);
+        b.add_rule_arg("*:reorder=0.1").unwrap();
+        assert!(b.touches(Stream::JointTargets));
+        assert_eq!(b.streams[stream_index(Stream::JointTargets)].reorder, 0.1);
+        let err = |arg: &str| Faults::default().add_rule_arg(arg).unwrap_err();
+        for (arg, says) in [
+            ("drop=0.2", "STREAM:KEY=VALUE"),
+            ("plant/sensors:drop", "not KEY=VALUE"),
+            ("plant/sensors:drop=lots", "not a number"),
+            ("plant/sensors:drop=2", "not a probability"),
+            ("plant/sensors:outage=1", "START+DURATION"),
+            ("plant/sensors:dorp=0.1", "dorp"),
+            ("plant/nope:drop=0.1", "no such stream"),
+        ] {
+            let e = err(arg);
+            assert!(e.contains(says) && e.contains("--fault"), "{arg}: {e}");
+        }
     }
 
     #[test]
@@ -294,5 +546,9 @@ mod tests {
         assert!(e.contains("duration > 0"), "{e}");
         assert!(err("seed = 1\n[[rule]]\nstream = \"*\"\ndorp = 0.1\n").contains("dorp"));
         assert!(err("[[rule]]\nstream = \"*\"\n").contains("seed"));
+        let e = err("seed = 1\n[[rule]]\nstream = \"*\"\njitter_ms = -1.0\n");
+        assert!(e.contains("jitter_ms = -1"), "{e}");
+        let e = err("seed = 1\n[[rule]]\nstream = \"*\"\nreorder = 2.0\n");
+        assert!(e.contains("reorder = 2"), "{e}");
     }
 }

@@ -56,6 +56,15 @@ pub struct LegControlCounts {
 /// arrived or never will ([`CommandPairing::settle`]). Which states are answered with which
 /// commands depends only on which messages arrived, never on when, so a lockstep run with lost
 /// commands is reproducible.
+///
+/// Commands go stale ([`CommandPairing::with_stale`], `control.command_stale_s`): held commands
+/// are carried on for at most that long after the last state answered with its own, and a state
+/// that has waited that long for its commands (newer states came meanwhile: in realtime the
+/// plant does not wait) is answered without them. Either way leg control then holds the posture
+/// ([`LegControl::hold`]) until commands come again; it answers states that much behind the
+/// newest meanwhile (holding targets; the drives' watchdog, longer, does not trip). Whether a
+/// state is answered so depends on sim times and on which messages came, so lockstep runs stay
+/// reproducible.
 #[derive(Clone, Debug, Default)]
 pub struct CommandPairing {
     states: std::collections::BTreeMap<u64, proto::SensingState>,
@@ -67,9 +76,22 @@ pub struct CommandPairing {
     held: u64,
     /// Sim time through which every command that will come has come.
     settled_ns: Option<u64>,
+    /// How long commands may be missing before the posture is held, ns (`None`: never).
+    stale_ns: Option<u64>,
+    /// Sim time of the last state answered with its own commands.
+    fresh_ns: Option<u64>,
+    stale_holds: u64,
 }
 
 impl CommandPairing {
+    /// A pairing whose commands go stale after `stale_s` of sim time without them.
+    pub fn with_stale(stale_s: f64) -> CommandPairing {
+        CommandPairing {
+            stale_ns: Some((stale_s * 1e9).round() as u64),
+            ..Default::default()
+        }
+    }
+
     /// A fresh sensing state (already filtered by sequence number).
     pub fn push_state(&mut self, s: proto::SensingState) {
         self.states.insert(s.header.seq, s);
@@ -89,6 +111,11 @@ impl CommandPairing {
     /// States answered with held commands, because theirs were lost.
     pub fn held(&self) -> u64 {
         self.held
+    }
+
+    /// States answered by holding the posture because commands went stale.
+    pub fn stale_holds(&self) -> u64 {
+        self.stale_holds
     }
 
     /// The oldest state, to be answered without the planner (it is gone): leg control holds
@@ -120,6 +147,16 @@ impl CommandPairing {
                 .settled_ns
                 .is_some_and(|t| t >= state.header.sim_time_ns);
             let later = |k: u64| settled || self.commands.keys().any(|c| *c > k);
+            let t = state.header.sim_time_ns;
+            let newest = self
+                .states
+                .values()
+                .last()
+                .map_or(t, |s| s.header.sim_time_ns);
+            let beyond = |since: u64| self.stale_ns.is_some_and(|b| t.saturating_sub(since) > b);
+            // Held commands carried on too long, or this state waited too long for its own.
+            let too_long_held = self.fresh_ns.is_some_and(beyond);
+            let waited_too_long = self.stale_ns.is_some_and(|b| newest.saturating_sub(t) > b);
             let cmds = match &self.last {
                 // The first state holds, but only once the planner has answered that very
                 // state: then it is up, and the next ones will come. A state from before the
@@ -135,10 +172,17 @@ impl CommandPairing {
                 // known lost, the ones held. (Sequence numbers are the readings': a reading lost
                 // on its way to sensing leaves a gap, which is not a lost command.)
                 Some(last) => match self.commands.get(&self.last_seq) {
-                    Some(found) => Some(found.clone()),
-                    None if later(self.last_seq) => {
+                    Some(found) => {
+                        self.fresh_ns = Some(t);
+                        Some(found.clone())
+                    }
+                    None if later(self.last_seq) && !too_long_held => {
                         self.held += 1;
                         last.clone()
+                    }
+                    None if later(self.last_seq) || waited_too_long => {
+                        self.stale_holds += 1;
+                        None
                     }
                     None => return None,
                 },
@@ -758,6 +802,65 @@ mod tests {
         assert_eq!(c[0], proto::LegCommand::Drive { wheel_rad_s: 4.0 });
         assert!(p.answerable().is_none());
         assert_eq!(p.held(), 2);
+    }
+
+    #[test]
+    fn commands_gone_stale_hold_the_posture_until_they_come_again() {
+        // 1 kHz states; commands stale after 10 ms.
+        let at = |seq: u64| {
+            let mut s = state(seq);
+            s.header.sim_time_ns = seq * 1_000_000;
+            s
+        };
+        let mut p = CommandPairing::with_stale(0.01);
+        p.push_state(at(1));
+        p.push_commands(commands_of(1, 1.0));
+        p.answer().unwrap();
+        p.push_state(at(2));
+        assert_eq!(
+            p.answer().unwrap().1.unwrap()[0],
+            proto::LegCommand::Drive { wheel_rad_s: 1.0 }
+        );
+        // Lost commands (the commands of 30 come, those of 2..29 never did): the last ones are
+        // carried on 10 ms past state 2, the last answered with its own; then the posture holds.
+        for seq in 3..=30 {
+            p.push_state(at(seq));
+        }
+        p.push_commands(commands_of(30, 3.0));
+        let answers: Vec<_> = std::iter::from_fn(|| p.answer()).collect();
+        assert_eq!(answers.len(), 28);
+        for (s, c) in &answers {
+            let held = s.header.seq <= 12;
+            assert_eq!(c.is_some(), held, "state {}: {c:?}", s.header.seq);
+        }
+        assert_eq!((p.held(), p.stale_holds()), (10, 18));
+        // Fresh commands again: state 31 takes those of 30.
+        p.push_state(at(31));
+        let (s, c) = p.answer().unwrap();
+        assert_eq!(s.header.seq, 31);
+        assert_eq!(c.unwrap()[0], proto::LegCommand::Drive { wheel_rad_s: 3.0 });
+
+        // In realtime the plant does not wait: a state that waited 10 ms for its commands (newer
+        // states came meanwhile, and no newer commands) is answered holding the posture.
+        for seq in 32..=42 {
+            p.push_state(at(seq));
+        }
+        assert!(p.answer().is_none(), "state 32 waited 10 ms");
+        p.push_state(at(43));
+        let (s, c) = p.answer().unwrap();
+        assert_eq!((s.header.seq, c), (32, None));
+        assert!(p.answer().is_none(), "state 33 has waited 10 ms");
+        assert_eq!(p.stale_holds(), 19);
+        // Without a bound (the default) the state waits on.
+        let mut p = CommandPairing::default();
+        p.push_state(at(1));
+        p.push_commands(commands_of(1, 1.0));
+        p.answer().unwrap();
+        for seq in 2..=100 {
+            p.push_state(at(seq));
+        }
+        p.answer().unwrap();
+        assert!(p.answer().is_none());
     }
 
     #[test]

@@ -278,6 +278,21 @@ fn climb_on_flat_ground_drives_on_reports_no_step_and_records_every_tick() {
         &["climb", "--direct", "--faults", good.to_str().unwrap()],
         &["--direct"],
     );
+    // Rules on the command line, checked as a file's are, and named.
+    refused(
+        &["climb", "--fault", "plant/sensors:drop=3"],
+        &["--fault \"plant/sensors:drop=3\"", "not a probability"],
+    );
+    refused(
+        &["climb", "--fault", "plant/sensors:jitter_ms=-1", "--no-file"],
+        &["jitter_ms = -1"],
+    );
+    refused(&["climb", "--fault", "drop=0.2"], &["STREAM:KEY=VALUE"]);
+    refused(&["climb", "--fault-seed", "3"], &["--fault-seed needs"]);
+    refused(
+        &["climb", "--direct", "--fault", "*:drop=0.1"],
+        &["--direct"],
+    );
     // The lockstep clock's bounds.
     refused(&["climb", "--max-wait-ms", "0"], &["--max-wait-ms"]);
     for b in ["0", "-1", "NaN", "600"] {

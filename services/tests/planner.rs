@@ -148,6 +148,24 @@ fn a_planner_restored_mid_climb_plans_as_the_one_that_went_on() {
         event.contains("restarted") && event.contains("climbing resumed"),
         "{event}"
     );
+    // The same gap without a restart: the planner's inputs went stale (sensing stalled, or its
+    // link was cut, while the robot held). The gap is a hold too, and it is noted.
+    let mut blind = planner.clone();
+    let (resumed, status) = blind.step(&later);
+    assert_eq!(resumed.legs, expected.legs);
+    assert_eq!(blind.phase(), Phase::Climbing);
+    let event = status.event.unwrap();
+    assert!(
+        event.contains("no sensing state for 2.001 s")
+            && event.contains("resumed where it stopped"),
+        "{event}"
+    );
+    // A gap within planner.input_stale_s is a lost state or two: time goes on, nothing noted.
+    let mut short = planner.clone();
+    let mut soon = s.clone();
+    soon.header.sim_time_ns += 20_000_000;
+    let (_, status) = short.step(&soon);
+    assert!(status.event.is_none(), "{:?}", status.event);
     // Tick for tick with the one that went on, through the rest of the climb of the leg.
     for _ in 0..3000 {
         let s = sensing.step(&plant.sensors());

@@ -222,6 +222,8 @@ pub struct PlannerConfig {
     pub objective_tolerance_m: f64,
     pub climb_force_x_n: f64,
     pub push_safety_factor: f64,
+    /// Sensing states missing this long (sim time) are stale: the gap is a hold.
+    pub input_stale_s: f64,
 }
 
 /// `[detection]`: step detection by force (section V).
@@ -282,6 +284,8 @@ pub struct ControlConfig {
     pub max_tip_speed_m_s: f64,
     pub jacobian_damping_m: f64,
     pub wheel_accel_rad_s2: f64,
+    /// Planner commands missing this long (sim time) are stale: leg control holds the posture.
+    pub command_stale_s: f64,
 }
 
 /// `[logger]`: how the logger writes its Rerun recording.
@@ -731,6 +735,27 @@ impl Validator<'_> {
         self.positive("control.max_tip_speed_m_s", c.control.max_tip_speed_m_s)?;
         self.non_negative("control.jacobian_damping_m", c.control.jacobian_damping_m)?;
         self.positive("control.wheel_accel_rad_s2", c.control.wheel_accel_rad_s2)?;
+        // Stale commands must be seen before the drives' watchdog trips, and inputs no sooner
+        // than a few ticks (a lost message or two is not a stale stream).
+        let tick = c.sim.time_step_s;
+        for (key, v, most) in [
+            (
+                "control.command_stale_s",
+                c.control.command_stale_s,
+                c.servo.watchdog_s,
+            ),
+            ("planner.input_stale_s", c.planner.input_stale_s, 10.0),
+        ] {
+            if !(v.is_finite() && v >= 2.0 * tick && v < most) {
+                return Err(self.err(
+                    key,
+                    format!(
+                        "must be at least two ticks ({} s) and below {most} s, got {v}",
+                        2.0 * tick
+                    ),
+                ));
+            }
+        }
         for (key, v) in [
             ("logger.scene_every_ticks", c.logger.scene_every_ticks),
             ("logger.batch_ticks", c.logger.batch_ticks),

@@ -451,3 +451,141 @@ async fn an_outage_of_joint_targets_mid_lift_holds_safely_then_the_climb_succeed
         climb.leg, count.dropped, r.missed_ticks, held.t_s, r.sim_time_s, r.wall_time_s
     );
 }
+
+/// RELIABILITY.md, delays: messages held back in sim time (jitter on the planner's commands and
+/// status, readings and joint targets held behind the next one) cost the ticks they are late
+/// for and arrive after newer ones, which the receivers then drop as stale: nothing runs out of
+/// order. Lockstep keeps it reproducible: two runs, tick for tick the same.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn delayed_and_reordered_messages_are_late_never_out_of_order() {
+    let c = Config::default();
+    let terrain = climb_terrain(&c, 0.08);
+    let text = "seed = 4\n\
+         [[rule]]\nstream = \"planner/leg_commands\"\njitter_ms = 3.0\n\
+         [[rule]]\nstream = \"planner/status\"\ndelay_ms = 2.0\njitter_ms = 5.0\n\
+         [[rule]]\nstream = \"plant/sensors\"\nreorder = 0.05\n\
+         [[rule]]\nstream = \"control/joint_targets\"\nreorder = 0.05\n";
+    let mut runs = Vec::new();
+    for _ in 0..2 {
+        let (r, _) = in_process(
+            &c,
+            &terrain,
+            8.0,
+            Clock::lockstep(Duration::from_millis(500)),
+            None,
+            &fault_file(text),
+            300,
+        )
+        .await;
+        runs.push(r);
+    }
+    let r = &runs[0];
+    let count = |s: &str| r.faults.iter().find(|(k, _)| k.suffix() == s).unwrap().1;
+    let (commands, readings, targets) = (
+        count("planner/leg_commands"),
+        count("plant/sensors"),
+        count("control/joint_targets"),
+    );
+    // Jitter in [0, 3) ms: every command held one to three ticks (to the first publication
+    // at or after its release).
+    let share = commands.delayed as f64 / r.ticks as f64;
+    assert!(share > 0.9, "{commands:?} of {} ticks", r.ticks);
+    for (what, c) in [("readings", readings), ("targets", targets)] {
+        let share = c.reordered as f64 / r.ticks as f64;
+        assert!((0.04..0.06).contains(&share), "{what}: {c:?}");
+    }
+    // A command one tick late still pairs (state k+1 takes the commands of state k, which come
+    // out with those of k+1); one later than that is made up for by the one before it (held),
+    // never taken late.
+    assert!(
+        r.held_commands * 10 > commands.delayed * 3 && r.held_commands < commands.delayed,
+        "{} held for {commands:?}",
+        r.held_commands
+    );
+    // A reading held behind the next reached sensing after it: dropped as stale, its tick
+    // missed; so for joint targets at the plant.
+    let stale = |who: &str| r.inputs[who].stale;
+    for (who, c) in [("sensing", readings), ("plant", targets)] {
+        assert!(
+            stale(who) <= c.reordered && stale(who) * 10 >= c.reordered * 9,
+            "{who}: {:?} for {c:?}",
+            r.inputs[who]
+        );
+    }
+    assert!(
+        r.missed_ticks >= readings.reordered,
+        "{} missed",
+        r.missed_ticks
+    );
+    // The same run twice.
+    let phases = |r: &hwlv_services::distributed::RunReport| -> Vec<(u64, String)> {
+        r.phases
+            .iter()
+            .map(|p| ((p.t_s * 1e3).round() as u64, p.event.clone()))
+            .collect()
+    };
+    let b = &runs[1];
+    assert!(r.phases.len() >= 3, "{:?}", r.phases);
+    assert_eq!(phases(r), phases(b));
+    assert_eq!(r.missed_ticks, b.missed_ticks);
+    // (Leg control counts on until it is stopped: the plant's last reading, in flight when the
+    // plant ends, is answered or not.)
+    assert!(r.held_commands.abs_diff(b.held_commands) <= 1);
+    assert_eq!(r.metrics, b.metrics, "the same ground truth");
+    assert_eq!(r.faults, b.faults);
+    eprintln!(
+        "| delays and reordering, 8 s | commands {} delayed, status {} delayed, readings {} and \
+         targets {} reordered | {} missed ticks, {} held commands, {} stale holds | stale \
+         dropped: sensing {}, plant {}, leg control {} | {:.1} s wall, then {:.1} s |",
+        commands.delayed,
+        count("planner/status").delayed,
+        readings.reordered,
+        targets.reordered,
+        r.missed_ticks,
+        r.held_commands,
+        r.stale_holds,
+        stale("sensing"),
+        stale("plant"),
+        stale("leg-control"),
+        r.wall_time_s,
+        b.wall_time_s
+    );
+}
+
+/// In realtime the plant does not wait: the planner's commands cut for 300 ms go stale after
+/// `control.command_stale_s`, and leg control holds the posture on its own (every wheel braked)
+/// before the drives' watchdog would trip; when commands come again it drives on.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn realtime_stale_commands_make_leg_control_hold_before_the_watchdog() {
+    use hwlv_protocol::Phase;
+    let c = Config::default();
+    let terrain = climb_terrain(&c, 0.08);
+    let faults = fault_file(
+        "seed = 1\n[[rule]]\nstream = \"planner/leg_commands\"\noutages = [[1.0, 0.3]]\n",
+    );
+    let (r, _) = in_process(&c, &terrain, 2.5, Clock::Realtime, None, &faults, 60).await;
+    let (_, cut) = r.faults[0];
+    assert!((295..=301).contains(&cut.dropped), "{cut:?}");
+    // No newer commands tell that these are lost: each state waits command_stale_s for its
+    // commands, then is answered holding the posture (the targets 10 ms behind meanwhile).
+    assert!(
+        r.stale_holds + 20 >= cut.dropped && r.stale_holds <= cut.dropped + 20,
+        "{} stale holds, {} held, for {cut:?}",
+        r.stale_holds,
+        r.held_commands
+    );
+    // Leg control held in time: the drives never went on their watchdog, so the planner never
+    // entered a safe hold, and it drives on.
+    assert!(
+        r.phases.iter().all(|p| p.phase != Phase::SafeHold),
+        "{:?}",
+        r.phases
+    );
+    assert_eq!(r.final_phase, Phase::Driving);
+    assert!(r.metrics.min_chassis_z_m > 0.25);
+    eprintln!(
+        "realtime, leg commands cut 300 ms: {} dropped, {} held commands, {} stale holds, {} ticks \
+         without fresh targets",
+        cut.dropped, r.held_commands, r.stale_holds, r.missed_ticks
+    );
+}

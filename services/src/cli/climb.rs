@@ -12,8 +12,9 @@ use hwlv_sim::{Config, Terrain};
 
 use super::{bad_input, load_config, Cli, CliError};
 use crate::distributed::{run_direct, run_in_process, Clock, FaultLayer, Interrupt, RunReport};
-use crate::faults::Faults;
+use crate::faults::{FaultCount, Faults};
 use crate::logger::{open_recorder, Logger, LoggerCounts};
+use hwlv_protocol as proto;
 
 #[derive(Debug, Args)]
 pub struct ClimbArgs {
@@ -91,10 +92,21 @@ pub struct Scenario {
     #[arg(long, value_enum, default_value_t = ClockArg::Lockstep)]
     pub clock: ClockArg,
     /// Inject faults between the services and zenoh (a TOML fault file: per stream drop,
-    /// duplicate and corrupt probabilities and outages in sim time, seeded; see
-    /// `services::faults`). Each process of a run applies the same file to what it sends.
+    /// duplicate and corrupt probabilities, outages, delay, jitter and reordering in sim time,
+    /// seeded; see `services::faults`). Each process of a run applies the same file to what it
+    /// sends.
     #[arg(long, value_name = "FILE")]
     pub faults: Option<std::path::PathBuf>,
+    /// A fault rule on the command line, after those of `--faults`:
+    /// `STREAM:KEY=VALUE,...` with the keys of a fault file's rule, an outage as
+    /// `outage=START+DURATION` (s). Repeatable: `--fault plant/sensors:drop=0.2 --fault
+    /// '*:jitter_ms=2,reorder=0.01'`. As in a file, a rule replaces what earlier rules set for
+    /// its streams, but outages add up.
+    #[arg(long = "fault", value_name = "RULE")]
+    pub fault_rules: Vec<String>,
+    /// The fault layer's seed (instead of the fault file's; default 1 without a file).
+    #[arg(long, value_name = "N")]
+    pub fault_seed: Option<u64>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -129,14 +141,27 @@ impl Scenario {
 
     /// The fault layer of `--faults`, or none.
     pub fn fault_layer(&self) -> Result<FaultLayer, CliError> {
-        self.faults
-            .as_ref()
-            .map(|p| {
-                Faults::from_file(p)
-                    .map(std::sync::Arc::new)
-                    .map_err(|e| bad_input(anyhow::anyhow!(e)))
-            })
-            .transpose()
+        if self.faults.is_none() && self.fault_rules.is_empty() {
+            if self.fault_seed.is_some() {
+                return Err(bad_input(anyhow::anyhow!(
+                    "--fault-seed needs --faults FILE or --fault RULE"
+                )));
+            }
+            return Ok(None);
+        }
+        let mut faults = match &self.faults {
+            Some(p) => Faults::from_file(p).map_err(|e| bad_input(anyhow::anyhow!(e)))?,
+            None => Faults::default().with_seed(1),
+        };
+        for rule in &self.fault_rules {
+            faults
+                .add_rule_arg(rule)
+                .map_err(|e| bad_input(anyhow::anyhow!(e)))?;
+        }
+        if let Some(seed) = self.fault_seed {
+            faults = faults.with_seed(seed);
+        }
+        Ok(Some(std::sync::Arc::new(faults)))
     }
 
     /// The step height this run uses (the configured terrain's first step by default).
@@ -300,11 +325,8 @@ pub fn print_report(
                     .iter()
                     .map(|o| json!({"service": o.service.as_str(), "lost_s": o.lost_s, "back_s": o.back_s, "held_after_s": o.held_after_s}))
                     .collect::<Vec<_>>(),
-                "faults": report
-                    .faults
-                    .iter()
-                    .map(|(s, c)| (s.suffix().to_string(), json!({"dropped": c.dropped, "duplicated": c.duplicated, "corrupted": c.corrupted})))
-                    .collect::<serde_json::Map<_, _>>(),
+                "faults": faults_json(&report.faults),
+                "leg_control": {"held_commands": report.held_commands, "stale_holds": report.stale_holds},
                 "inputs": report
                     .inputs
                     .iter()
@@ -334,14 +356,15 @@ pub fn print_report(
             report.missed_ticks,
             report.barriers
         )?;
-        for (stream, c) in &report.faults {
+        for line in faults_lines(&report.faults) {
+            writeln!(out, "{line}")?;
+        }
+        if report.held_commands + report.stale_holds > 0 {
             writeln!(
                 out,
-                "Faults on {}: {} dropped, {} duplicated, {} corrupted.",
-                stream.suffix(),
-                c.dropped,
-                c.duplicated,
-                c.corrupted
+                "Leg control answered {} states with held commands (theirs lost) and held the \
+                 posture for {} (commands stale).",
+                report.held_commands, report.stale_holds
             )?;
         }
         for o in &report.outages {
@@ -391,6 +414,36 @@ pub fn print_report(
         None => Ok(()),
         Some(r) => Err(anyhow::anyhow!("the climb did not succeed: {r}").into()),
     }
+}
+
+/// What the fault layer did, per stream, for `--json`.
+pub fn faults_json(faults: &[(proto::Stream, FaultCount)]) -> serde_json::Value {
+    faults
+        .iter()
+        .map(|(s, c)| {
+            let j = json!({"dropped": c.dropped, "duplicated": c.duplicated, "corrupted": c.corrupted, "delayed": c.delayed, "reordered": c.reordered});
+            (s.suffix().to_string(), j)
+        })
+        .collect::<serde_json::Map<_, _>>()
+        .into()
+}
+
+/// What the fault layer did, a line per stream.
+pub fn faults_lines(faults: &[(proto::Stream, FaultCount)]) -> Vec<String> {
+    faults
+        .iter()
+        .map(|(s, c)| {
+            format!(
+                "Faults on {}: {} dropped, {} duplicated, {} corrupted, {} delayed, {} reordered.",
+                s.suffix(),
+                c.dropped,
+                c.duplicated,
+                c.corrupted,
+                c.delayed,
+                c.reordered
+            )
+        })
+        .collect()
 }
 
 /// What one service's inbox refused (by kind) and dropped, for `--json`.

@@ -299,10 +299,28 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
                 shutdown_signal().await?;
                 let _ = stop_tx.send(true);
                 if let Ok(c) = task.await {
+                    // What this process's fault layer did to what it sent.
+                    let faults = fault_counts(&faults);
                     if args.json {
-                        writeln!(out, "{}", super::climb::inputs_json(&c))?;
+                        let mut j = super::climb::inputs_json(&c.inbox);
+                        j["faults"] = super::climb::faults_json(&faults);
+                        if other == ServiceName::LegControl {
+                            j["held_commands"] = json!(c.held_commands);
+                            j["stale_holds"] = json!(c.stale_holds);
+                        }
+                        writeln!(out, "{j}")?;
                     } else {
-                        writeln!(out, "{}", c.summary())?;
+                        writeln!(out, "{}", c.inbox.summary())?;
+                        for line in super::climb::faults_lines(&faults) {
+                            writeln!(out, "{line}")?;
+                        }
+                        if other == ServiceName::LegControl {
+                            writeln!(
+                                out,
+                                "answered with held commands: {}; holding the posture, commands stale: {}",
+                                c.held_commands, c.stale_holds
+                            )?;
+                        }
                     }
                 }
                 Ok(())

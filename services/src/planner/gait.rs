@@ -130,6 +130,9 @@ pub struct GaitPlanner {
     /// every motion and wait resumes where it stopped.
     paused_s: f64,
     last_sim_s: f64,
+    /// Whether it has stepped on any state (the first state's sim time is no gap).
+    #[serde(default)]
+    stepped: bool,
     /// Services the planner depends on that are gone (their liveliness tokens withdrawn), as
     /// its shell last told it ([`GaitPlanner::set_lost`]).
     #[serde(skip)]
@@ -234,6 +237,7 @@ impl GaitPlanner {
             suspended: None,
             paused_s: 0.0,
             last_sim_s: 0.0,
+            stepped: false,
             lost: Vec::new(),
             restored: false,
         })
@@ -429,12 +433,18 @@ impl GaitPlanner {
         // In a hold, and since the last state when one begins (no states may have come while
         // the drives went on hold: readings or states lost), the planner's clock stands still.
         let restored = std::mem::take(&mut self.restored);
-        if self.suspended.is_some() || self.hold_begins(s) {
-            self.paused_s += (sim_s - self.last_sim_s).max(0.0);
-        } else if restored {
-            // The time it was down, less the tick it would have stepped anyway.
-            let tick = self.config.sim.time_step_s;
-            self.paused_s += (sim_s - self.last_sim_s - tick).max(0.0);
+        let gap = sim_s - self.last_sim_s;
+        // Inputs that stopped coming (sensing's link or process stalled, readings lost): the
+        // gap is a hold, as the drives held meanwhile; nothing is planned for time unseen.
+        let stale =
+            std::mem::replace(&mut self.stepped, true) && gap > self.config.planner.input_stale_s;
+        let tick = self.config.sim.time_step_s;
+        let holding = self.suspended.is_some() || self.hold_begins(s);
+        if holding {
+            self.paused_s += gap.max(0.0);
+        } else if restored || stale {
+            // The time it was down or blind, less the tick it would have stepped anyway.
+            self.paused_s += (gap - tick).max(0.0);
         }
         let saved_at = self.last_sim_s;
         self.last_sim_s = sim_s;
@@ -443,6 +453,12 @@ impl GaitPlanner {
             self.note_event(format!(
                 "restarted: {} resumed from the state saved at {saved_at:.3} s",
                 self.phase
+            ));
+        } else if stale && !holding && !matches!(self.phase, Phase::Failed | Phase::Done) {
+            self.note_event(format!(
+                "no sensing state for {gap:.3} s (planner.input_stale_s = {} s): {} held \
+                 through the gap and resumed where it stopped",
+                self.config.planner.input_stale_s, self.phase
             ));
         }
         self.watch_drives(s, sim_s);
