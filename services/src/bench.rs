@@ -34,6 +34,9 @@ pub struct BenchArgs {
     /// Timed samples per case.
     #[arg(long, default_value_t = 2000)]
     pub samples: usize,
+    /// Seconds of realtime control for the latency cases (0: skip them).
+    #[arg(long, value_name = "S", default_value_t = 5.0)]
+    pub latency_seconds: f64,
     /// Print one JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -54,22 +57,53 @@ pub struct CaseResult {
     pub real_time_factor: Option<f64>,
 }
 
+/// The median and tails of a set of samples (nearest rank).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Percentiles {
+    pub samples: usize,
+    pub p50: f64,
+    pub p99: f64,
+    pub p999: f64,
+    pub max: f64,
+    pub mean: f64,
+}
+
+impl Percentiles {
+    /// `None` for no samples.
+    pub fn of(samples: &[f64]) -> Option<Percentiles> {
+        let mut v = samples.to_vec();
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        let max = *v.last()?;
+        let q = |p: f64| v[((n as f64 - 1.0) * p).round() as usize];
+        Some(Percentiles {
+            samples: n,
+            p50: q(0.5),
+            p99: q(0.99),
+            p999: q(0.999),
+            max,
+            mean: v.iter().sum::<f64>() / n as f64,
+        })
+    }
+}
+
 impl CaseResult {
-    fn from_samples(name: &str, mut us: Vec<f64>, target_us: Option<f64>) -> CaseResult {
-        us.sort_by(f64::total_cmp);
-        let n = us.len().max(1);
-        let q = |p: f64| {
-            us.get(((n as f64 - 1.0) * p).round() as usize)
-                .copied()
-                .unwrap_or(f64::NAN)
-        };
+    fn from_samples(name: &str, us: Vec<f64>, target_us: Option<f64>) -> CaseResult {
+        let p = Percentiles::of(&us).unwrap_or(Percentiles {
+            samples: 0,
+            p50: f64::NAN,
+            p99: f64::NAN,
+            p999: f64::NAN,
+            max: f64::NAN,
+            mean: f64::NAN,
+        });
         CaseResult {
             name: name.to_string(),
-            samples: us.len(),
-            p50_us: q(0.5),
-            p99_us: q(0.99),
-            max_us: us.last().copied().unwrap_or(f64::NAN),
-            mean_us: us.iter().sum::<f64>() / n as f64,
+            samples: p.samples,
+            p50_us: p.p50,
+            p99_us: p.p99,
+            max_us: p.max,
+            mean_us: p.mean,
             target_us,
             real_time_factor: None,
         }
@@ -282,10 +316,7 @@ pub fn run_all(config: &Config, samples: usize) -> Result<Vec<CaseResult>, CliEr
 pub fn logger_case(config: &Config, ticks: usize) -> Result<CaseResult, CliError> {
     use crate::distributed::run_direct_observed;
     use crate::logger::{open_recorder, Logger};
-    let model = RobotModel::from_config(config);
-    let front = model.nominal_ankles()[0].x + model.wheel_radius_m;
-    let terrain =
-        hwlv_sim::Terrain::with_step(config.terrain.ground_size_m, front + 0.3, 0.12, 2.0);
+    let terrain = hwlv_sim::Terrain::step_ahead(config, 0.12, 0.3);
     let robot = proto::RobotId::new(config.robot.id.clone())?;
     // The messages of the first `ticks + 50` ticks of the default climb, encoded.
     let mut payloads: Vec<Vec<(String, Vec<u8>)>> = Vec::with_capacity(ticks + 50);
@@ -359,6 +390,20 @@ pub fn run(config: &Config, args: &BenchArgs, out: &mut dyn Write) -> Result<(),
         r
     };
     results.extend(plant_cases(config, args.samples.max(10) * 5)?);
+    if !(args.latency_seconds.is_finite() && (0.0..=600.0).contains(&args.latency_seconds)) {
+        return Err(crate::cli::bad_input(anyhow::anyhow!(
+            "--latency-seconds must be in [0, 600], got {}",
+            args.latency_seconds
+        )));
+    }
+    let latency = if args.plant_only || args.latency_seconds == 0.0 {
+        None
+    } else {
+        let cases = latency_cases(config, args.latency_seconds)?;
+        let verdict = latency_verdict(&cases);
+        results.extend(cases);
+        Some(verdict)
+    };
     let anchor = mujoco_anchor(&args.mujoco);
     if args.json {
         let anchor = match &anchor {
@@ -368,7 +413,7 @@ pub fn run(config: &Config, args: &BenchArgs, out: &mut dyn Write) -> Result<(),
         writeln!(
             out,
             "{}",
-            serde_json::json!({ "cases": results, "mujoco": anchor })
+            serde_json::json!({ "cases": results, "mujoco": anchor, "latency": latency })
         )?;
     } else {
         writeln!(
@@ -407,6 +452,233 @@ pub fn run(config: &Config, args: &BenchArgs, out: &mut dyn Write) -> Result<(),
             }
             Err(why) => writeln!(out, "mujoco anchor skipped: {why}")?,
         }
+        if let Some(v) = &latency {
+            writeln!(out, "{}", v["summary"].as_str().unwrap_or_default())?;
+        }
     }
     Ok(())
+}
+
+/// The control latency in realtime (issue 7, item 3), three ways in one run, µs:
+/// - the services over zenoh in one process, realtime, `seconds` of driving toward a step: from
+///   the plant publishing a reading to it receiving the joint targets that reading caused;
+/// - zenoh alone: the same three hops (plant → sensing → leg control → plant) as a relay ring of
+///   three sessions on the same loopback mesh, with payloads of the loop's own sizes, at the
+///   control rate: the transport's limit;
+/// - the services' compute on that path (sensing's step and leg control's step), per tick.
+pub fn latency_cases(config: &Config, seconds: f64) -> Result<Vec<CaseResult>, CliError> {
+    use crate::distributed::{run_in_process, Clock, Interrupt};
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    let terrain = hwlv_sim::Terrain::step_ahead(config, 0.12, 0.3);
+    let (report, _) = rt.block_on(run_in_process(
+        config,
+        &terrain,
+        seconds,
+        Clock::Realtime,
+        None,
+        &Interrupt::new(),
+        &None,
+    ))?;
+    let us: Vec<f64> = report.control_latency_s.iter().map(|s| s * 1e6).collect();
+    let mut out = vec![CaseResult::from_samples(
+        "control latency, realtime services over zenoh (reading → its targets)",
+        us,
+        Some(1000.0),
+    )];
+    let sizes = loop_payload_sizes(config)?;
+    let rtt = rt.block_on(relay_ring(
+        sizes,
+        (seconds * 1e3) as usize,
+        config.sim.time_step_s,
+    ))?;
+    out.push(CaseResult::from_samples(
+        &format!(
+            "zenoh alone: 3-hop relay ring, {} / {} / {} bytes at the control rate",
+            sizes[0], sizes[1], sizes[2]
+        ),
+        rtt,
+        None,
+    ));
+    out.push(loop_compute_case(config, 3000)?);
+    Ok(out)
+}
+
+/// The latency targets of issue 7 against the cases of [`latency_cases`]: p99 at most 1.5 ×
+/// zenoh's own (the relay ring) plus the services' compute, and below 1 ms.
+fn latency_verdict(cases: &[CaseResult]) -> serde_json::Value {
+    let [loop_, ring, compute] = cases else {
+        return serde_json::Value::Null;
+    };
+    let bound = 1.5 * ring.p99_us + compute.p99_us;
+    let within = loop_.p99_us <= bound;
+    let below_1ms = loop_.p99_us < 1000.0;
+    let summary = format!(
+        "control latency p99 {:.0} µs against 1.5 × zenoh's {:.0} µs + compute {:.0} µs = {:.0} µs: \
+         {}; below 1 ms: {}; p50 {:.0} µs = {:.2} × zenoh's p50",
+        loop_.p99_us,
+        ring.p99_us,
+        compute.p99_us,
+        bound,
+        if within { "met" } else { "NOT met" },
+        if below_1ms { "yes" } else { "NO" },
+        loop_.p50_us,
+        loop_.p50_us / ring.p50_us
+    );
+    serde_json::json!({
+        "bound_us": bound,
+        "within_bound": within,
+        "below_1ms": below_1ms,
+        "summary": summary,
+    })
+}
+
+/// The encoded sizes of a reading, a sensing state and joint targets of the default climb.
+fn loop_payload_sizes(config: &Config) -> Result<[usize; 3], CliError> {
+    use crate::distributed::run_direct_observed;
+    let terrain = hwlv_sim::Terrain::step_ahead(config, 0.12, 0.3);
+    let mut sizes = [0; 3];
+    run_direct_observed(config, &terrain, 0.01, 0.0, |m| {
+        sizes = [
+            proto::encode(&proto::Message::SensorReadings(m.readings.clone())).len(),
+            proto::encode(&proto::Message::SensingState(m.sensing.clone())).len(),
+            proto::encode(&proto::Message::JointTargets(m.targets.clone())).len(),
+        ];
+    })?;
+    Ok(sizes)
+}
+
+/// Round trips of a three-hop relay ring over zenoh on the loopback mesh (three sessions, each
+/// forwarding on receipt, express, as the services publish), one every `period_s`, µs.
+async fn relay_ring(sizes: [usize; 3], trips: usize, period_s: f64) -> anyhow::Result<Vec<f64>> {
+    use zenoh::qos::CongestionControl;
+    let sessions = crate::net::open_loopback_mesh(3).await?;
+    let key = |i: usize| format!("hwlv/bench/ring/{i}");
+    let declare = |s: &zenoh::Session, k: String| {
+        let s = s.clone();
+        async move {
+            s.declare_publisher(k)
+                .congestion_control(CongestionControl::Block)
+                .express(true)
+                .await
+                .map_err(|e| anyhow::anyhow!("declaring a ring publisher: {e}"))
+        }
+    };
+    // Hops 2 and 3 forward the trip's number (the first 8 bytes) in a payload of their size.
+    let mut keep = Vec::new();
+    for hop in 1..3 {
+        let out = declare(&sessions[hop], key(hop + 1)).await?;
+        let size = sizes[hop];
+        let sub = sessions[hop]
+            .declare_subscriber(key(hop))
+            .callback(move |sample| {
+                let mut p = sample.payload().to_bytes().into_owned();
+                p.resize(size, 0);
+                let _ = futures_put(&out, p);
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("declaring a ring subscriber: {e}"))?;
+        keep.push(sub);
+    }
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<(Instant, u64)>();
+    let back = sessions[0]
+        .declare_subscriber(key(3))
+        .callback(move |sample| {
+            let p = sample.payload().to_bytes();
+            let mut n = [0u8; 8];
+            n.copy_from_slice(&p[..8]);
+            let _ = tx.send((Instant::now(), u64::from_le_bytes(n)));
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("declaring the ring's return: {e}"))?;
+    let first = declare(&sessions[0], key(1)).await?;
+    // Until the ring is matched all the way round.
+    let deadline = Instant::now() + std::time::Duration::from_secs(10);
+    loop {
+        let mut p = vec![0u8; sizes[0]];
+        p[..8].copy_from_slice(&u64::MAX.to_le_bytes());
+        first.put(p).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        if tokio::time::timeout(std::time::Duration::from_millis(20), rx.recv())
+            .await
+            .is_ok()
+        {
+            break;
+        }
+        if Instant::now() > deadline {
+            anyhow::bail!("the relay ring did not close within 10 s");
+        }
+    }
+    while rx.try_recv().is_ok() {}
+    let mut sent = vec![None; trips];
+    let mut rtt = Vec::with_capacity(trips);
+    let mut pace = tokio::time::interval(std::time::Duration::from_secs_f64(period_s));
+    for k in 0..trips {
+        pace.tick().await;
+        let mut p = vec![0u8; sizes[0]];
+        p[..8].copy_from_slice(&(k as u64).to_le_bytes());
+        sent[k] = Some(Instant::now());
+        first.put(p).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        while let Ok((t, n)) = rx.try_recv() {
+            if let Some(Some(s)) = sent.get(n as usize) {
+                rtt.push(t.saturating_duration_since(*s).as_secs_f64() * 1e6);
+            }
+        }
+    }
+    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    while let Ok((t, n)) = rx.try_recv() {
+        if let Some(Some(s)) = sent.get(n as usize) {
+            rtt.push(t.saturating_duration_since(*s).as_secs_f64() * 1e6);
+        }
+    }
+    drop((keep, back));
+    for s in sessions {
+        s.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    }
+    Ok(rtt)
+}
+
+/// A put from inside a subscriber's callback (zenoh's publisher resolves synchronously).
+fn futures_put(p: &zenoh::pubsub::Publisher<'_>, payload: Vec<u8>) -> zenoh::Result<()> {
+    use zenoh::Wait;
+    p.put(payload).wait()
+}
+
+/// Sensing's step and leg control's step on one state, per tick of the default climb: the
+/// compute on the loop's critical path, µs.
+fn loop_compute_case(config: &Config, ticks: usize) -> Result<CaseResult, CliError> {
+    use crate::leg_control::{CommandPairing, LegControl};
+    use crate::planner::GaitPlanner;
+    use crate::sensing::Sensing;
+    let terrain = hwlv_sim::Terrain::step_ahead(config, 0.12, 0.3);
+    let mut plant = hwlv_sim::Plant::new(config, &terrain)?;
+    let mut sensing = Sensing::new(config);
+    let mut planner = GaitPlanner::new(config)?;
+    let mut control = LegControl::new(config);
+    let mut pairing = CommandPairing::default();
+    let dt = plant.time_step_s();
+    let mut us = Vec::with_capacity(ticks);
+    for _ in 0..ticks {
+        let readings = plant.sensors();
+        let t0 = Instant::now();
+        let s = black_box(sensing.step(&readings));
+        let sensing_us = t0.elapsed().as_secs_f64() * 1e6;
+        let (cmds, _) = planner.step(&s);
+        pairing.push_state(s);
+        pairing.push_commands(cmds);
+        let Some((s, c)) = pairing.answerable() else {
+            continue;
+        };
+        let t1 = Instant::now();
+        let t = black_box(control.step(&s, &c, dt));
+        us.push(sensing_us + t1.elapsed().as_secs_f64() * 1e6);
+        plant.set_targets(&t.legs);
+        plant.step();
+    }
+    Ok(CaseResult::from_samples(
+        "services' compute on the loop's path (sensing + leg control step)",
+        us,
+        None,
+    ))
 }

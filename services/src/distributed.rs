@@ -92,6 +92,10 @@ pub struct RunReport {
     /// held from the state before, and holding the posture once they were stale.
     pub held_commands: u64,
     pub stale_holds: u64,
+    /// Realtime: for each joint-target message the plant took, the wall time from publishing
+    /// the reading it answers to receiving it, s (the loop plant → sensing → leg control →
+    /// plant, with the services' compute).
+    pub control_latency_s: Vec<f64>,
 }
 
 /// A service of the loop gone (its liveliness token withdrawn: the process died or its links
@@ -126,6 +130,7 @@ impl RunReport {
             longest_wait_s: 0.0,
             held_commands: 0,
             stale_holds: 0,
+            control_latency_s: Vec::new(),
             phases: Vec::new(),
             final_phase: proto::Phase::Idle,
             legs_climbed: 0,
@@ -205,11 +210,30 @@ async fn subscribe(
     zenoh::pubsub::Subscriber<()>,
     mpsc::UnboundedReceiver<Vec<u8>>,
 )> {
+    subscribe_with(session, key, |bytes| bytes).await
+}
+
+/// [`subscribe`], each payload with the instant it arrived (for the control latency).
+async fn subscribe_stamped(
+    session: &zenoh::Session,
+    key: String,
+) -> anyhow::Result<(
+    zenoh::pubsub::Subscriber<()>,
+    mpsc::UnboundedReceiver<(Instant, Vec<u8>)>,
+)> {
+    subscribe_with(session, key, |bytes| (Instant::now(), bytes)).await
+}
+
+async fn subscribe_with<T: Send + 'static>(
+    session: &zenoh::Session,
+    key: String,
+    wrap: impl Fn(Vec<u8>) -> T + Send + Sync + 'static,
+) -> anyhow::Result<(zenoh::pubsub::Subscriber<()>, mpsc::UnboundedReceiver<T>)> {
     let (tx, rx) = mpsc::unbounded_channel();
     let sub = session
         .declare_subscriber(key.clone())
         .callback(move |sample| {
-            let _ = tx.send(sample.payload().to_bytes().into_owned());
+            let _ = tx.send(wrap(sample.payload().to_bytes().into_owned()));
         })
         .await
         .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
@@ -687,7 +711,7 @@ impl AnswerMatch {
 
 /// The lockstep plant's side of the loop: the answers it waits for, and its barriers.
 struct LockstepWait<'a> {
-    rx: &'a mut mpsc::UnboundedReceiver<Vec<u8>>,
+    rx: &'a mut mpsc::UnboundedReceiver<(Instant, Vec<u8>)>,
     inbox: &'a mut Inbox,
     answers: &'a mut AnswerMatch,
     sensors_out: &'a Outlet,
@@ -743,20 +767,23 @@ impl LockstepWait<'_> {
             }
             let wake = barrier_at.min(deadline);
             answer = match tokio::time::timeout_at(wake, self.rx.recv()).await {
-                Ok(Some(bytes)) => match self.inbox.receive(proto::Stream::JointTargets, &bytes) {
-                    Received::Fresh(proto::Message::JointTargets(t)) => {
-                        self.answers.offer(t, source_ns)
+                Ok(Some((_, bytes))) => {
+                    match self.inbox.receive(proto::Stream::JointTargets, &bytes) {
+                        Received::Fresh(proto::Message::JointTargets(t)) => {
+                            self.answers.offer(t, source_ns)
+                        }
+                        // Only a barrier this plant sent, of readings it sent, settles anything: a
+                        // stray one (another peer's) must not end the waits of ticks to come.
+                        Received::Barrier(b)
+                            if b.header.seq < *self.barriers
+                                && b.header.sim_time_ns <= newest_ns =>
+                        {
+                            self.answers.settle(b.header.sim_time_ns);
+                            self.answers.before_wait(source_ns)
+                        }
+                        _ => Answer::NotYet,
                     }
-                    // Only a barrier this plant sent, of readings it sent, settles anything: a
-                    // stray one (another peer's) must not end the waits of ticks to come.
-                    Received::Barrier(b)
-                        if b.header.seq < *self.barriers && b.header.sim_time_ns <= newest_ns =>
-                    {
-                        self.answers.settle(b.header.sim_time_ns);
-                        self.answers.before_wait(source_ns)
-                    }
-                    _ => Answer::NotYet,
-                },
+                }
                 Ok(None) => return Err(anyhow!("the joint-target subscription closed")),
                 Err(_) => Answer::NotYet,
             };
@@ -854,7 +881,7 @@ pub async fn run_plant(
 ) -> anyhow::Result<RunReport> {
     let robot = proto::RobotId::new(config.robot.id.clone())?;
     let key = |s: proto::Stream| s.key(&robot);
-    let (sub_t, mut rx_t) = subscribe(session, key(proto::Stream::JointTargets)).await?;
+    let (sub_t, mut rx_t) = subscribe_stamped(session, key(proto::Stream::JointTargets)).await?;
     let (sub_st, mut rx_st) = subscribe(session, key(proto::Stream::PlannerStatus)).await?;
     let sensors_out = publisher(session, &robot, proto::Stream::PlantSensors, faults).await?;
     let truth_out = publisher(session, &robot, proto::Stream::PlantTruth, faults).await?;
@@ -884,7 +911,7 @@ pub async fn run_plant(
         )
         .await?;
         match tokio::time::timeout(Duration::from_millis(50), rx_t.recv()).await {
-            Ok(Some(bytes)) => {
+            Ok(Some((_, bytes))) => {
                 let m = inbox.fresh(proto::Stream::JointTargets, &bytes);
                 if let Some(proto::Message::JointTargets(t)) = m {
                     if t.header.sim_time_ns == readings.header.sim_time_ns {
@@ -921,6 +948,9 @@ pub async fn run_plant(
     let mut in_flight: std::collections::VecDeque<u64> =
         std::collections::VecDeque::with_capacity(2);
     let mut was_broken = false;
+    // Realtime: when each reading not yet answered was published (sim time, instant).
+    let mut sent_at: std::collections::VecDeque<(u64, Instant)> =
+        std::collections::VecDeque::with_capacity(1000);
     for _ in 0..steps {
         let now_alive = *alive.borrow();
         outages.observe(&now_alive, plant.sim_time_ns());
@@ -973,9 +1003,25 @@ pub async fn run_plant(
             pace.tick().await;
             // The newest targets that have arrived.
             fresh = false;
-            while let Ok(bytes) = rx_t.try_recv() {
+            while let Ok((arrived, bytes)) = rx_t.try_recv() {
                 let m = inbox.fresh(proto::Stream::JointTargets, &bytes);
                 if let Some(proto::Message::JointTargets(t)) = m {
+                    // The control latency: from publishing a reading to receiving the joint
+                    // targets it caused.
+                    while sent_at
+                        .front()
+                        .is_some_and(|(ns, _)| *ns < t.header.sim_time_ns)
+                    {
+                        sent_at.pop_front();
+                    }
+                    if let Some((_, at)) = sent_at
+                        .front()
+                        .filter(|(ns, _)| *ns == t.header.sim_time_ns)
+                    {
+                        report
+                            .control_latency_s
+                            .push(arrived.saturating_duration_since(*at).as_secs_f64());
+                    }
                     newest_source_ns = t.header.sim_time_ns;
                     last = t.legs;
                     fresh = true;
@@ -995,7 +1041,13 @@ pub async fn run_plant(
         if fresh {
             last_targets_at = Instant::now();
         }
-        plant.step();
+        if clock == Clock::Realtime {
+            // The physics step (about 0.15 ms) must not hold up the services' tasks on this
+            // worker: their answers are the control latency.
+            tokio::task::block_in_place(|| plant.step());
+        } else {
+            plant.step();
+        }
         report.ticks += 1;
         let mut readings = plant.sensors();
         outages.held(
@@ -1004,6 +1056,13 @@ pub async fn run_plant(
         );
         readings.header.seq += seq_offset;
         previous_reading_ns = readings.header.sim_time_ns;
+        if clock == Clock::Realtime {
+            // At most a second of readings waits for its answer.
+            if sent_at.len() >= 1000 {
+                sent_at.pop_front();
+            }
+            sent_at.push_back((readings.header.sim_time_ns, Instant::now()));
+        }
         put(&sensors_out, &proto::Message::SensorReadings(readings)).await?;
         // Built once: published, then observed by reference (no copy per tick).
         let truth = proto::Message::GroundTruth(plant.truth());

@@ -17,3 +17,4 @@ pub mod metrics;
 pub mod net;
 pub mod planner;
 pub mod sensing;
+pub mod sweep;

@@ -284,7 +284,12 @@ fn climb_on_flat_ground_drives_on_reports_no_step_and_records_every_tick() {
         &["--fault \"plant/sensors:drop=3\"", "not a probability"],
     );
     refused(
-        &["climb", "--fault", "plant/sensors:jitter_ms=-1", "--no-file"],
+        &[
+            "climb",
+            "--fault",
+            "plant/sensors:jitter_ms=-1",
+            "--no-file",
+        ],
         &["jitter_ms = -1"],
     );
     refused(&["climb", "--fault", "drop=0.2"], &["STREAM:KEY=VALUE"]);
@@ -460,4 +465,73 @@ fn bad_launch_files_are_refused_with_what_is_wrong() {
         &["service", "planner", "--mode", "client"],
         &["--mode client needs --connect"],
     );
+}
+
+/// `hwlv sweep`: each height climbed (two at a time), judged on ground truth, the table as JSON
+/// and as a Rerun recording written whole; bad arguments refused before any climb.
+#[test]
+fn a_sweep_climbs_each_height_and_records_the_envelope() {
+    refused(
+        &["sweep", "--heights", "0.04:0.2"],
+        &["--heights", "FROM:TO:STEP"],
+    );
+    refused(&["sweep", "--heights", "0.2:0.04:0.04"], &["below FROM"]);
+    refused(
+        &["sweep", "--heights", "0.04:0.08:0.04", "--jobs", "0"],
+        &["--jobs must be at least 1"],
+    );
+    refused(
+        &[
+            "sweep",
+            "--heights",
+            "0.04:0.08:0.04",
+            "--out",
+            "/nonexistent/dir/s.rrd",
+        ],
+        &["/nonexistent/dir", "does not exist"],
+    );
+    let rrd = scratch("sweep.rrd", "");
+    std::fs::remove_file(&rrd).unwrap();
+    let o = hwlv(&[
+        "sweep",
+        "--heights",
+        "0:0.04:0.04",
+        "--json",
+        "--out",
+        rrd.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let rows = j["heights"].as_array().unwrap();
+    assert_eq!(rows.len(), 2, "{j}");
+    // Flat ground: it drives the distance and reports no step, which is success.
+    assert_eq!(rows[0]["height_m"], 0.0);
+    assert_eq!(rows[0]["success"], true, "{j}");
+    assert_eq!(rows[0]["legs_climbed"], 0);
+    // The 0.04 m step: all four legs, the margin kept (ground truth), a climb time.
+    let r = &rows[1];
+    assert_eq!(
+        (r["success"].as_bool(), r["legs_climbed"].as_u64()),
+        (Some(true), Some(4)),
+        "{r}"
+    );
+    assert!(r["min_mos_m"].as_f64().unwrap() >= 0.02, "{r}");
+    let climb = r["climb_time_s"].as_f64().unwrap();
+    assert!(
+        climb > 10.0 && climb < r["sim_time_s"].as_f64().unwrap(),
+        "{r}"
+    );
+    assert_eq!(r["wheel_diameters"], 0.5);
+    assert_eq!(j["highest_climbed_m"], 0.04);
+    // Progress on stderr, one line per climb (not a terminal).
+    let err = stderr(&o);
+    assert!(err.contains("1/2") && err.contains("2/2"), "{err}");
+    // The recording is whole: in place, nothing partial beside it.
+    assert!(std::fs::metadata(&rrd).unwrap().len() > 1000);
+    let leftovers: Vec<_> = std::fs::read_dir(rrd.parent().unwrap())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().contains("partial"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
 }

@@ -8,7 +8,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use hwlv_services::distributed::run_direct;
-use hwlv_sim::{Config, RobotModel, Terrain};
+use hwlv_sim::{Config, Terrain};
 
 mod common;
 use common::{free_port, Guard};
@@ -214,9 +214,7 @@ async fn plant_process(ep: &str) -> (serde_json::Value, String) {
 /// The plant's report has the phases of the direct loop of the same cores, at the same ticks.
 fn assert_direct_phases(report: &serde_json::Value) {
     let c = Config::default();
-    let model = RobotModel::from_config(&c);
-    let front = model.nominal_ankles()[0].x + model.wheel_radius_m;
-    let terrain = Terrain::with_step(c.terrain.ground_size_m, front + 0.3, 0.08, 2.0);
+    let terrain = Terrain::step_ahead(&c, 0.08, 0.3);
     let direct = run_direct(&c, &terrain, 6.0, 0.0).unwrap().report;
     let ms = |t: f64| (t * 1e3).round() as u64;
     let expected: Vec<(u64, String)> = direct

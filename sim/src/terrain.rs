@@ -71,6 +71,20 @@ impl Terrain {
         }
     }
 
+    /// The configured ground with one step of `height_m` (2 m long) whose face is `distance_m`
+    /// ahead of the robot's front wheels at the start (their leading edge: the nominal ankle x
+    /// plus the wheel radius); flat ground when `height_m` is 0.
+    pub fn step_ahead(config: &crate::Config, height_m: f64, distance_m: f64) -> Terrain {
+        let model = crate::RobotModel::from_config(config);
+        let front = model.nominal_ankles()[0].x + model.wheel_radius_m;
+        let ground = config.terrain.ground_size_m;
+        if height_m > 0.0 {
+            Terrain::with_step(ground, front + distance_m, height_m, 2.0)
+        } else {
+            Terrain::flat(ground)
+        }
+    }
+
     /// The terrain height at `x` (the highest box covering it; 0 on the bare ground).
     pub fn height_at(&self, x_m: f64) -> f64 {
         self.steps

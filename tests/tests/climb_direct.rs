@@ -8,13 +8,7 @@ use hwlv_sim::{Config, LegId, Terrain};
 
 /// The robot starts with its front wheels `distance` before the face of a `height` step.
 fn climb(config: &Config, height: f64, distance: f64, seconds: f64) -> DirectRun {
-    let model = hwlv_sim::RobotModel::from_config(config);
-    let front = model.nominal_ankles()[0].x + model.wheel_radius_m;
-    let terrain = if height > 0.0 {
-        Terrain::with_step(config.terrain.ground_size_m, front + distance, height, 2.0)
-    } else {
-        Terrain::flat(config.terrain.ground_size_m)
-    };
+    let terrain = Terrain::step_ahead(config, height, distance);
     run_direct(config, &terrain, seconds, 10.0).unwrap()
 }
 

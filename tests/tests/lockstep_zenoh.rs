@@ -254,9 +254,7 @@ async fn dropped_joint_targets_cost_one_missed_tick_each() {
 
 /// The robot starts as `hwlv climb` starts it: front wheels 0.3 m before the face.
 fn climb_terrain(c: &Config, height: f64) -> Terrain {
-    let model = hwlv_sim::RobotModel::from_config(c);
-    let front = model.nominal_ankles()[0].x + model.wheel_radius_m;
-    Terrain::with_step(c.terrain.ground_size_m, front + 0.3, height, 2.0)
+    Terrain::step_ahead(c, height, 0.3)
 }
 
 fn fault_file(text: &str) -> hwlv_services::distributed::FaultLayer {

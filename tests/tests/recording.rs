@@ -14,9 +14,7 @@ use hwlv_viewer::{all_entity_paths, inspect, Layout, Sink};
 fn a_recorded_run_reads_back_tick_for_tick() {
     let c = Config::default();
     // A step 0.2 m ahead of the front wheels: detected within the run.
-    let model = hwlv_sim::RobotModel::from_config(&c);
-    let front = model.nominal_ankles()[0].x + model.wheel_radius_m;
-    let terrain = Terrain::with_step(c.terrain.ground_size_m, front + 0.2, 0.08, 2.0);
+    let terrain = Terrain::step_ahead(&c, 0.08, 0.2);
     let robot = proto::RobotId::new(c.robot.id.clone()).unwrap();
     let dir = std::env::temp_dir().join(format!("hwlv-recording-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();

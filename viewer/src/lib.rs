@@ -2,12 +2,13 @@
 //!
 //! The logger hands every message to a [`Recorder`], which writes it under the entity the
 //! [`Layout`] names, with the shapes of a [`RobotScene`]; [`inspect`] reads a recording back
-//! through the Rerun SDK's decoder.
+//! through the Rerun SDK's decoder; [`record_sweep`] writes a step-height sweep.
 
 mod inspect;
 mod layout;
 mod record;
 mod scene;
+mod sweep;
 
 pub use inspect::{
     inspect, EntityRows, InspectError, Inspection, LegPeaks, PhaseLine, RERUN_VERSION,
@@ -18,3 +19,7 @@ pub use record::{
     REFUSED_ENTITY, SIM_TIME_TIMELINE, TICK_TIMELINE,
 };
 pub use scene::{RobotScene, TerrainBox, WheelVisual, CAPSULE_LINKS};
+pub use sweep::{
+    record_sweep, SweepPoint, STEP_HEIGHT_TIMELINE, SWEEP_CLIMB_TIME, SWEEP_LOAD, SWEEP_MIN_MOS,
+    SWEEP_SUCCESS, SWEEP_TABLE,
+};

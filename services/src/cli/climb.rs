@@ -192,19 +192,7 @@ impl Scenario {
                 self.seconds
             )));
         }
-        // The front wheels' leading edge starts at the nominal ankle x + r_w.
-        let model = hwlv_sim::RobotModel::from_config(config);
-        let front = model.nominal_ankles()[0].x + model.wheel_radius_m;
-        Ok(if height > 0.0 {
-            Terrain::with_step(
-                config.terrain.ground_size_m,
-                front + self.step_distance,
-                height,
-                2.0,
-            )
-        } else {
-            Terrain::flat(config.terrain.ground_size_m)
-        })
+        Ok(Terrain::step_ahead(config, height, self.step_distance))
     }
 }
 
@@ -327,6 +315,7 @@ pub fn print_report(
                     .collect::<Vec<_>>(),
                 "faults": faults_json(&report.faults),
                 "leg_control": {"held_commands": report.held_commands, "stale_holds": report.stale_holds},
+                "control_latency_ms": latency_ms(report),
                 "inputs": report
                     .inputs
                     .iter()
@@ -356,6 +345,14 @@ pub fn print_report(
             report.missed_ticks,
             report.barriers
         )?;
+        if let Some(p) = latency_ms(report) {
+            writeln!(
+                out,
+                "Control latency (a reading published → the joint targets it caused received): \
+                 p50 {:.3} ms, p99 {:.3} ms, p99.9 {:.3} ms, max {:.3} ms over {} answers.",
+                p.p50, p.p99, p.p999, p.max, p.samples
+            )?;
+        }
         for line in faults_lines(&report.faults) {
             writeln!(out, "{line}")?;
         }
@@ -414,6 +411,12 @@ pub fn print_report(
         None => Ok(()),
         Some(r) => Err(anyhow::anyhow!("the climb did not succeed: {r}").into()),
     }
+}
+
+/// The control latency of a realtime run, ms (none in lockstep or direct runs).
+fn latency_ms(report: &RunReport) -> Option<crate::bench::Percentiles> {
+    let ms: Vec<f64> = report.control_latency_s.iter().map(|s| s * 1e3).collect();
+    crate::bench::Percentiles::of(&ms)
 }
 
 /// What the fault layer did, per stream, for `--json`.

@@ -8,6 +8,7 @@ mod plan;
 mod router;
 mod service;
 pub mod sim_cmd;
+mod sweep;
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -55,6 +56,9 @@ pub enum Command {
     Config(config_cmd::ConfigCommand),
     /// Measure the planner's solvers, the kinematics and the codec (median, p99).
     Bench(crate::bench::BenchArgs),
+    /// Climb a range of step heights (in parallel, the cores in one direct loop each) and report
+    /// success, climb time and least MoS per height: a table, and a Rerun recording of it.
+    Sweep(sweep::SweepArgs),
 }
 
 /// A failure with the exit status it maps to.
@@ -74,7 +78,7 @@ impl<E: Into<anyhow::Error>> From<E> for CliError {
     }
 }
 
-fn bad_input(e: impl Into<anyhow::Error>) -> CliError {
+pub(crate) fn bad_input(e: impl Into<anyhow::Error>) -> CliError {
     CliError {
         error: e.into(),
         status: 2,
@@ -103,6 +107,7 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
         Command::Router(args) => router::run(args, out),
         Command::Inspect(args) => inspect::run(args, out),
         Command::Bench(args) => crate::bench::run(&load_config(cli)?, args, out),
+        Command::Sweep(args) => sweep::run(cli, args, out),
     }
 }
 
