@@ -49,6 +49,7 @@ pub struct CaseResult {
     pub samples: usize,
     pub p50_us: f64,
     pub p99_us: f64,
+    pub p999_us: f64,
     pub max_us: f64,
     pub mean_us: f64,
     /// The target the project holds this case to, if any.
@@ -102,6 +103,7 @@ impl CaseResult {
             samples: p.samples,
             p50_us: p.p50,
             p99_us: p.p99,
+            p999_us: p.p999,
             max_us: p.max,
             mean_us: p.mean,
             target_us,
@@ -418,16 +420,17 @@ pub fn run(config: &Config, args: &BenchArgs, out: &mut dyn Write) -> Result<(),
     } else {
         writeln!(
             out,
-            "{:<58} {:>9} {:>9} {:>9} {:>9} {:>8}",
-            "case", "p50 µs", "p99 µs", "max µs", "target", "ok"
+            "{:<58} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8}",
+            "case", "p50 µs", "p99 µs", "p99.9 µs", "max µs", "target", "ok"
         )?;
         for r in &results {
             writeln!(
                 out,
-                "{:<58} {:>9.3} {:>9.3} {:>9.3} {:>9} {:>8}",
+                "{:<58} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9} {:>8}",
                 r.name,
                 r.p50_us,
                 r.p99_us,
+                r.p999_us,
                 r.max_us,
                 r.target_us
                     .map(|t| format!("{t:.0}"))
@@ -484,7 +487,7 @@ pub fn latency_cases(config: &Config, seconds: f64) -> Result<Vec<CaseResult>, C
     ))?;
     let us: Vec<f64> = report.control_latency_s.iter().map(|s| s * 1e6).collect();
     let mut out = vec![CaseResult::from_samples(
-        "control latency, realtime services over zenoh (reading → its targets)",
+        "control latency, realtime services (reading → its targets)",
         us,
         Some(1000.0),
     )];
@@ -496,7 +499,7 @@ pub fn latency_cases(config: &Config, seconds: f64) -> Result<Vec<CaseResult>, C
     ))?;
     out.push(CaseResult::from_samples(
         &format!(
-            "zenoh alone: 3-hop relay ring, {} / {} / {} bytes at the control rate",
+            "zenoh alone: 3-hop relay ring, {}/{}/{} B, control rate",
             sizes[0], sizes[1], sizes[2]
         ),
         rtt,
@@ -677,7 +680,7 @@ fn loop_compute_case(config: &Config, ticks: usize) -> Result<CaseResult, CliErr
         plant.step();
     }
     Ok(CaseResult::from_samples(
-        "services' compute on the loop's path (sensing + leg control step)",
+        "compute on the loop's path (sensing + leg control step)",
         us,
         None,
     ))
