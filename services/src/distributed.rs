@@ -939,6 +939,8 @@ pub async fn run_plant(
     let steps = (seconds / dt).round() as u64;
     let mut pace = tokio::time::interval(Duration::from_secs_f64(dt));
     pace.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
+    let tick = Duration::from_secs_f64(dt);
+    let mut tick_due = Instant::now();
     let mut previous_reading_ns = readings.header.sim_time_ns;
     let mut newest_source_ns = first.header.sim_time_ns;
     // Lockstep with a tick of latency ([`TargetDelay`]): the sim times of the readings
@@ -1000,7 +1002,15 @@ pub async fn run_plant(
         }
         was_broken = broken;
         if clock == Clock::Realtime {
-            pace.tick().await;
+            // Each tick on its own deadline, slept to by the operating system's clock: tokio's
+            // timer has a 1 ms grain, as coarse as the tick, so a tick would come anywhere in
+            // the millisecond after it is due and catch the answer to the last reading only
+            // half the time. Late ticks come at once (the plant catches up).
+            tick_due += tick;
+            let now = Instant::now();
+            if tick_due > now {
+                tokio::task::block_in_place(|| std::thread::sleep(tick_due - now));
+            }
             // The newest targets that have arrived.
             fresh = false;
             while let Ok((arrived, bytes)) = rx_t.try_recv() {
