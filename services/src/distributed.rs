@@ -1174,20 +1174,60 @@ pub async fn run_in_process(
     interrupt: &Interrupt,
     faults: &FaultLayer,
 ) -> anyhow::Result<(RunReport, LoggerCounts)> {
-    let robot = proto::RobotId::new(config.robot.id.clone())?;
     let n = if logger.is_some() { 5 } else { 4 };
     let mut sessions = open_loopback_mesh(n).await?;
-    let logger_s = if logger.is_some() {
-        sessions.pop()
-    } else {
-        None
+    let logger = match logger {
+        Some(l) => sessions.pop().map(|s| (s, l)),
+        None => None,
     };
-    let [plant_s, sensing_s, planner_s, control_s]: [zenoh::Session; 4] =
+    let [plant, sensing, planner, control]: [zenoh::Session; 4] =
         sessions.try_into().map_err(|_| anyhow!("four sessions"))?;
+    let sessions = RobotSessions {
+        plant,
+        sensing,
+        planner,
+        control,
+        logger,
+    };
+    run_robot(sessions, config, terrain, seconds, clock, interrupt, faults).await
+}
+
+/// The sessions of one robot's services (each its own), on whatever network joins them.
+pub struct RobotSessions {
+    pub plant: zenoh::Session,
+    pub sensing: zenoh::Session,
+    pub planner: zenoh::Session,
+    pub control: zenoh::Session,
+    /// The logger's session and core, if it runs.
+    pub logger: Option<(zenoh::Session, Logger)>,
+}
+
+/// Runs one robot (`config.robot.id`) on `sessions` as [`run_in_process`] does, and closes them:
+/// several robots may share one network, each with its own id.
+pub async fn run_robot(
+    sessions: RobotSessions,
+    config: &Config,
+    terrain: &Terrain,
+    seconds: f64,
+    clock: Clock,
+    interrupt: &Interrupt,
+    faults: &FaultLayer,
+) -> anyhow::Result<(RunReport, LoggerCounts)> {
+    let robot = proto::RobotId::new(config.robot.id.clone())?;
+    let RobotSessions {
+        plant: plant_s,
+        sensing: sensing_s,
+        planner: planner_s,
+        control: control_s,
+        logger,
+    } = sessions;
     let (stop_tx, stop_rx) = watch::channel(false);
-    let logger = match (&logger_s, logger) {
-        (Some(s), Some(l)) => Some(start_logger(s, l, stop_rx.clone()).await?),
-        _ => None,
+    let (logger_s, logger) = match logger {
+        Some((s, l)) => {
+            let task = start_logger(&s, l, stop_rx.clone()).await?;
+            (Some(s), Some(task))
+        }
+        None => (None, None),
     };
     let tasks = [
         (
