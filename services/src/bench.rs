@@ -46,6 +46,9 @@ pub struct BenchArgs {
     /// Sim time of each robot in the realtime scaling runs, s (0: skip them).
     #[arg(long, value_name = "S", default_value_t = 3.0)]
     pub realtime_scaling_seconds: f64,
+    /// Sim time of the 0.16 m climb for the closed loop three ways, s (0: skip them).
+    #[arg(long, value_name = "S", default_value_t = 20.0)]
+    pub loop_seconds: f64,
     /// Print one JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -65,6 +68,8 @@ pub struct CaseResult {
     pub target_us: Option<f64>,
     /// Simulated time over wall time at the median, for plant cases.
     pub real_time_factor: Option<f64>,
+    /// The logger case: the recording's size per simulated minute, MB.
+    pub mb_per_sim_minute: Option<f64>,
 }
 
 /// The median and tails of a set of samples (nearest rank).
@@ -117,6 +122,7 @@ impl CaseResult {
             mean_us: p.mean,
             target_us,
             real_time_factor: None,
+            mb_per_sim_minute: None,
         }
     }
 
@@ -353,6 +359,9 @@ pub fn logger_case(config: &Config, ticks: usize) -> Result<CaseResult, CliError
         }
     });
     let counts = logger.finish()?;
+    // Every tick handed over (the warm-up's too), closed with its footer.
+    let recorded = payloads.len().min(ticks + ticks.min(50));
+    let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
     std::fs::remove_file(&path).ok();
     if counts.dropped + counts.refused > 0 {
         return Err(anyhow::anyhow!("the logger refused or dropped messages: {counts:?}").into());
@@ -360,6 +369,8 @@ pub fn logger_case(config: &Config, ticks: usize) -> Result<CaseResult, CliError
     let mut r =
         CaseResult::from_samples("logger: record one tick (6 messages) to an .rrd", us, None);
     r.real_time_factor = Some(config.sim.time_step_s * 1e6 / r.mean_us);
+    let sim_minutes = recorded as f64 * config.sim.time_step_s / 60.0;
+    r.mb_per_sim_minute = Some(bytes as f64 / 1e6 / sim_minutes.max(1e-9));
     Ok(r)
 }
 
@@ -410,6 +421,7 @@ pub fn run(config: &Config, args: &BenchArgs, out: &mut dyn Write) -> Result<(),
     for (flag, v) in [
         ("--scaling-seconds", args.scaling_seconds),
         ("--realtime-scaling-seconds", args.realtime_scaling_seconds),
+        ("--loop-seconds", args.loop_seconds),
     ] {
         if !(v.is_finite() && (0.0..=600.0).contains(&v)) {
             return Err(crate::cli::bad_input(anyhow::anyhow!(
@@ -430,6 +442,11 @@ pub fn run(config: &Config, args: &BenchArgs, out: &mut dyn Write) -> Result<(),
         let verdict = latency_verdict(&cases);
         results.extend(cases);
         Some(verdict)
+    };
+    let loops = if args.plant_only || args.loop_seconds == 0.0 {
+        Vec::new()
+    } else {
+        loop_cases(config, args.loop_seconds)?
     };
     let scaling = if args.plant_only {
         Vec::new()
@@ -454,6 +471,7 @@ pub fn run(config: &Config, args: &BenchArgs, out: &mut dyn Write) -> Result<(),
                 "cases": results,
                 "mujoco": anchor,
                 "latency": latency,
+                "loop": loops,
                 "scaling": scaling,
                 "scaling_verdict": scaling_verdict(&scaling),
             })
@@ -481,6 +499,13 @@ pub fn run(config: &Config, args: &BenchArgs, out: &mut dyn Write) -> Result<(),
             if let Some(rtf) = r.real_time_factor {
                 writeln!(out, "{:<58} {rtf:>9.1}× real time", "")?;
             }
+            if let Some(mb) = r.mb_per_sim_minute {
+                writeln!(
+                    out,
+                    "{:<58} {mb:>9.1} MB of recording per simulated minute",
+                    ""
+                )?;
+            }
         }
         match anchor {
             Ok(v) => {
@@ -498,6 +523,20 @@ pub fn run(config: &Config, args: &BenchArgs, out: &mut dyn Write) -> Result<(),
         }
         if let Some(v) = &latency {
             writeln!(out, "{}", v["summary"].as_str().unwrap_or_default())?;
+        }
+        if !loops.is_empty() {
+            writeln!(
+                out,
+                "{:<32} {:>7} {:>8} {:>10} {:>10} {:>7}",
+                "the closed loop", "sim s", "wall s", "× real", "× direct", "missed"
+            )?;
+            for r in &loops {
+                writeln!(
+                    out,
+                    "{:<32} {:>7.1} {:>8.2} {:>10.2} {:>10.2} {:>7}",
+                    r.way, r.sim_s, r.wall_s, r.real_time_factor, r.vs_direct, r.missed_ticks
+                )?;
+            }
         }
         if !scaling.is_empty() {
             writeln!(
@@ -939,4 +978,143 @@ pub fn scaling_verdict(rows: &[ScalingRow]) -> String {
         });
     }
     out.join("; ")
+}
+
+/// The closed loop three ways (issue 7, item 2): one row of [`loop_cases`].
+#[derive(Clone, Debug, Serialize)]
+pub struct LoopRow {
+    pub way: &'static str,
+    pub sim_s: f64,
+    /// The plant's loop, from its first tick to its last (start-up not counted), s.
+    pub wall_s: f64,
+    pub real_time_factor: f64,
+    /// `wall_s` over the direct loop's.
+    pub vs_direct: f64,
+    pub missed_ticks: u64,
+}
+
+/// `seconds` of the 0.16 m climb (twice the wheel diameter; 0.3 m ahead) three ways, one after
+/// the other, in lockstep: the cores called directly in one loop (the limit), the services over
+/// zenoh in one process (four sessions on a loopback mesh), and each service its own process
+/// (`hwlv service`, this binary, on loopback endpoints, with this configuration).
+pub fn loop_cases(config: &Config, seconds: f64) -> Result<Vec<LoopRow>, CliError> {
+    use crate::distributed::{run_direct, run_in_process, Clock, Interrupt};
+    let height = 0.16;
+    let terrain = hwlv_sim::Terrain::step_ahead(config, height, 0.3);
+    let mut rows = Vec::new();
+    let mut row = |way: &'static str, sim_s: f64, wall_s: f64, missed_ticks: u64| {
+        let direct = rows.first().map_or(wall_s, |r: &LoopRow| r.wall_s);
+        rows.push(LoopRow {
+            way,
+            sim_s,
+            wall_s,
+            real_time_factor: sim_s / wall_s.max(1e-9),
+            vs_direct: wall_s / direct.max(1e-9),
+            missed_ticks,
+        });
+    };
+    eprintln!("bench: the loop [1/3] direct, {seconds} s of sim time");
+    let d = run_direct(config, &terrain, seconds, 0.0)?.report;
+    row("direct loop (no transport)", d.sim_time_s, d.wall_time_s, 0);
+    eprintln!("bench: the loop [2/3] services over zenoh in one process");
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    let lockstep = Clock::lockstep(std::time::Duration::from_millis(500));
+    let (p, _) = rt.block_on(run_in_process(
+        config,
+        &terrain,
+        seconds,
+        lockstep,
+        None,
+        &Interrupt::new(),
+        &None,
+    ))?;
+    row(
+        "four services, one process",
+        p.sim_time_s,
+        p.wall_time_s,
+        p.missed_ticks,
+    );
+    eprintln!("bench: the loop [3/3] each service its own process");
+    let j = services_as_processes(config, height, seconds)?;
+    let num = |k: &str| j[k].as_f64().unwrap_or(f64::NAN);
+    row(
+        "four services, four processes",
+        num("sim_time_s"),
+        num("wall_time_s"),
+        j["missed_ticks"].as_u64().unwrap_or(0),
+    );
+    Ok(rows)
+}
+
+/// Sensing, the planner and leg control as processes of this binary, then the plant, on
+/// loopback endpoints (every pair linked); the plant's `--json` report. The others get SIGTERM
+/// when the plant ends.
+fn services_as_processes(
+    config: &Config,
+    height: f64,
+    seconds: f64,
+) -> Result<serde_json::Value, CliError> {
+    use std::process::{Command, Stdio};
+    let exe = std::env::current_exe()?;
+    let dir = std::env::temp_dir().join(format!("hwlv-bench-loop-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let config_file = dir.join("config.toml");
+    std::fs::write(
+        &config_file,
+        toml::to_string(config).map_err(|e| anyhow::anyhow!("writing the configuration: {e}"))?,
+    )?;
+    let mut ports = Vec::new();
+    for _ in 0..4 {
+        ports.push(format!(
+            "tcp/127.0.0.1:{}",
+            crate::net::free_loopback_port()?
+        ));
+    }
+    // plant 0, sensing 1, planner 2, leg control 3: each listens on its own and connects to
+    // those before it.
+    let command = |name: &str, i: usize| {
+        let mut c = Command::new(&exe);
+        c.arg("--config")
+            .arg(&config_file)
+            .args(["service", name, "--listen", &ports[i]])
+            .env("HWLV_SUPERVISED", "1")
+            .stdin(Stdio::null())
+            .stderr(Stdio::null());
+        for p in &ports[..i] {
+            c.args(["--connect", p]);
+        }
+        c
+    };
+    let mut others = Vec::new();
+    for (name, i) in [("sensing", 1), ("planner", 2), ("leg-control", 3)] {
+        others.push(command(name, i).stdout(Stdio::null()).spawn()?);
+    }
+    let plant = command("plant", 0)
+        .args([
+            "--json",
+            "--step-height",
+            &height.to_string(),
+            "--seconds",
+            &seconds.to_string(),
+        ])
+        .stdout(Stdio::piped())
+        .output();
+    for c in &others {
+        if let Some(pid) = i32::try_from(c.id())
+            .ok()
+            .and_then(rustix::process::Pid::from_raw)
+        {
+            let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
+        }
+    }
+    for mut c in others {
+        let _ = c.wait();
+    }
+    std::fs::remove_dir_all(&dir).ok();
+    let plant = plant?;
+    serde_json::from_slice(&plant.stdout)
+        .map_err(|e| anyhow::anyhow!("the plant process's report ({}): {e}", plant.status).into())
 }
