@@ -269,6 +269,30 @@ fn drop_on(stream: &str, p: f64, seed: u64) -> hwlv_services::distributed::Fault
     ))
 }
 
+/// The same 8 s lockstep run (four services, no logger) twice, each under the faults `faults`
+/// makes.
+async fn twice(
+    c: &Config,
+    terrain: &Terrain,
+    faults: impl Fn() -> hwlv_services::distributed::FaultLayer,
+) -> Vec<hwlv_services::distributed::RunReport> {
+    let mut runs = Vec::new();
+    for _ in 0..2 {
+        let lockstep = Clock::lockstep(Duration::from_millis(500));
+        let (r, _) = in_process(c, terrain, 8.0, lockstep, None, &faults(), 300).await;
+        runs.push(r);
+    }
+    runs
+}
+
+/// A run's phase events at their sim times, ms.
+fn phases(r: &hwlv_services::distributed::RunReport) -> Vec<(u64, String)> {
+    r.phases
+        .iter()
+        .map(|p| ((p.t_s * 1e3).round() as u64, p.event.clone()))
+        .collect()
+}
+
 /// A whole climb in lockstep (four services, no logger) under `faults`, which must succeed:
 /// all four legs on the step, and on ground truth the margin on three legs, no fall (the
 /// chassis never below 0.25 m), links on the terrain on under 2% of ticks. `what` names it.
@@ -352,27 +376,7 @@ async fn a_fifth_of_each_stream_dropped_in_turn_and_the_robot_still_climbs() {
 async fn a_lockstep_run_with_faults_is_the_same_every_time() {
     let c = Config::default();
     let terrain = Terrain::with_step(c.terrain.ground_size_m, 0.5, 0.08, 2.0);
-    let faults = || drop_on("*", 0.2, 5);
-    let mut runs = Vec::new();
-    for _ in 0..2 {
-        let (r, _) = in_process(
-            &c,
-            &terrain,
-            8.0,
-            Clock::lockstep(Duration::from_millis(500)),
-            None,
-            &faults(),
-            300,
-        )
-        .await;
-        runs.push(r);
-    }
-    let phases = |r: &hwlv_services::distributed::RunReport| -> Vec<(u64, String)> {
-        r.phases
-            .iter()
-            .map(|p| ((p.t_s * 1e3).round() as u64, p.event.clone()))
-            .collect()
-    };
+    let runs = twice(&c, &terrain, || drop_on("*", 0.2, 5)).await;
     let (a, b) = (&runs[0], &runs[1]);
     assert!(a.phases.len() >= 3, "{:?}", a.phases);
     assert!(a.missed_ticks > 1000, "{}", a.missed_ticks);
@@ -463,20 +467,7 @@ async fn delayed_and_reordered_messages_are_late_never_out_of_order() {
          [[rule]]\nstream = \"planner/status\"\ndelay_ms = 2.0\njitter_ms = 5.0\n\
          [[rule]]\nstream = \"plant/sensors\"\nreorder = 0.05\n\
          [[rule]]\nstream = \"control/joint_targets\"\nreorder = 0.05\n";
-    let mut runs = Vec::new();
-    for _ in 0..2 {
-        let (r, _) = in_process(
-            &c,
-            &terrain,
-            8.0,
-            Clock::lockstep(Duration::from_millis(500)),
-            None,
-            &fault_file(text),
-            300,
-        )
-        .await;
-        runs.push(r);
-    }
+    let runs = twice(&c, &terrain, || fault_file(text)).await;
     let r = &runs[0];
     let count = |s: &str| r.faults.iter().find(|(k, _)| k.suffix() == s).unwrap().1;
     let (commands, readings, targets) = (
@@ -516,12 +507,6 @@ async fn delayed_and_reordered_messages_are_late_never_out_of_order() {
         r.missed_ticks
     );
     // The same run twice.
-    let phases = |r: &hwlv_services::distributed::RunReport| -> Vec<(u64, String)> {
-        r.phases
-            .iter()
-            .map(|p| ((p.t_s * 1e3).round() as u64, p.event.clone()))
-            .collect()
-    };
     let b = &runs[1];
     assert!(r.phases.len() >= 3, "{:?}", r.phases);
     assert_eq!(phases(r), phases(b));
