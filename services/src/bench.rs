@@ -603,11 +603,8 @@ pub fn latency_cases(config: &Config, seconds: f64) -> Result<Vec<CaseResult>, C
         Some(1000.0),
     )];
     let sizes = loop_payload_sizes(config)?;
-    let rtt = rt.block_on(relay_ring(
-        sizes,
-        (seconds * 1e3) as usize,
-        config.sim.time_step_s,
-    ))?;
+    let trips = (seconds / config.sim.time_step_s).round() as usize;
+    let rtt = rt.block_on(relay_ring(sizes, trips, config.sim.time_step_s))?;
     out.push(CaseResult::from_samples(
         &format!(
             "zenoh alone: 3-hop relay ring, {}/{}/{} B, control rate",
@@ -1062,10 +1059,7 @@ fn services_as_processes(
     let dir = std::env::temp_dir().join(format!("hwlv-bench-loop-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let config_file = dir.join("config.toml");
-    std::fs::write(
-        &config_file,
-        toml::to_string(config).map_err(|e| anyhow::anyhow!("writing the configuration: {e}"))?,
-    )?;
+    std::fs::write(&config_file, config.to_toml_string())?;
     let mut ports = Vec::new();
     for _ in 0..4 {
         ports.push(format!(
@@ -1088,9 +1082,12 @@ fn services_as_processes(
         }
         c
     };
-    let mut others = Vec::new();
+    // Stopped however this ends (SIGTERM, then SIGKILL after 5 s).
+    let mut others = Children(Vec::new());
     for (name, i) in [("sensing", 1), ("planner", 2), ("leg-control", 3)] {
-        others.push(command(name, i).stdout(Stdio::null()).spawn()?);
+        others
+            .0
+            .push(command(name, i).stdout(Stdio::null()).spawn()?);
     }
     let plant = command("plant", 0)
         .args([
@@ -1102,19 +1099,35 @@ fn services_as_processes(
         ])
         .stdout(Stdio::piped())
         .output();
-    for c in &others {
-        if let Some(pid) = i32::try_from(c.id())
-            .ok()
-            .and_then(rustix::process::Pid::from_raw)
-        {
-            let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
-        }
-    }
-    for mut c in others {
-        let _ = c.wait();
-    }
+    drop(others);
     std::fs::remove_dir_all(&dir).ok();
     let plant = plant?;
     serde_json::from_slice(&plant.stdout)
         .map_err(|e| anyhow::anyhow!("the plant process's report ({}): {e}", plant.status).into())
+}
+
+/// Child processes stopped when dropped: SIGTERM, then SIGKILL for any still running 5 s later.
+struct Children(Vec<std::process::Child>);
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        for c in &self.0 {
+            if let Some(pid) = i32::try_from(c.id())
+                .ok()
+                .and_then(rustix::process::Pid::from_raw)
+            {
+                let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
+            }
+        }
+        let deadline = Instant::now() + std::time::Duration::from_secs(5);
+        for c in &mut self.0 {
+            while matches!(c.try_wait(), Ok(None)) && Instant::now() < deadline {
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
+            if matches!(c.try_wait(), Ok(None)) {
+                let _ = c.kill();
+                let _ = c.wait();
+            }
+        }
+    }
 }

@@ -60,6 +60,9 @@ impl From<InboxCounts> for ServiceCounts {
     }
 }
 
+/// The most control-latency samples a run keeps: ten minutes at 1 kHz (4.8 MB).
+pub const MAX_LATENCY_SAMPLES: usize = 600_000;
+
 /// How a run ended.
 #[derive(Clone, Debug)]
 pub struct RunReport {
@@ -94,7 +97,7 @@ pub struct RunReport {
     pub stale_holds: u64,
     /// Realtime: for each joint-target message the plant took, the wall time from publishing
     /// the reading it answers to receiving it, s (the loop plant → sensing → leg control →
-    /// plant, with the services' compute).
+    /// plant, with the services' compute); the first [`MAX_LATENCY_SAMPLES`] of the run.
     pub control_latency_s: Vec<f64>,
 }
 
@@ -1024,9 +1027,10 @@ pub async fn run_plant(
                     {
                         sent_at.pop_front();
                     }
+                    let kept = report.control_latency_s.len() < MAX_LATENCY_SAMPLES;
                     if let Some((_, at)) = sent_at
                         .front()
-                        .filter(|(ns, _)| *ns == t.header.sim_time_ns)
+                        .filter(|(ns, _)| kept && *ns == t.header.sim_time_ns)
                     {
                         report
                             .control_latency_s
@@ -1051,13 +1055,7 @@ pub async fn run_plant(
         if fresh {
             last_targets_at = Instant::now();
         }
-        if clock == Clock::Realtime {
-            // The physics step (about 0.15 ms) must not hold up the services' tasks on this
-            // worker: their answers are the control latency.
-            tokio::task::block_in_place(|| plant.step());
-        } else {
-            plant.step();
-        }
+        plant.step();
         report.ticks += 1;
         let mut readings = plant.sensors();
         outages.held(
@@ -1068,7 +1066,7 @@ pub async fn run_plant(
         previous_reading_ns = readings.header.sim_time_ns;
         if clock == Clock::Realtime {
             // At most a second of readings waits for its answer.
-            if sent_at.len() >= 1000 {
+            if sent_at.len() as f64 >= 1.0 / dt {
                 sent_at.pop_front();
             }
             sent_at.push_back((readings.header.sim_time_ns, Instant::now()));

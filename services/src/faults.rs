@@ -110,8 +110,8 @@ pub struct FaultCount {
 /// What a stream's outlet holds back for later ([`Faults::apply`]): one per publisher.
 #[derive(Debug, Default)]
 pub struct Held {
-    /// Delayed: release sim time (ns), order of arrival, payload.
-    delayed: Vec<(u64, u64, Vec<u8>)>,
+    /// Delayed, soonest first: release sim time (ns), order of arrival, payload.
+    delayed: std::collections::BinaryHeap<std::cmp::Reverse<(u64, u64, Vec<u8>)>>,
     /// To go out right after the next message of the stream.
     behind_next: Vec<Vec<u8>>,
     arrivals: u64,
@@ -245,6 +245,12 @@ impl Faults {
                 ));
             }
         }
+        if r.reorder > 0.0 && (r.delay_ms > 0.0 || r.jitter_ms > 0.0) {
+            return Err(format!(
+                "{at}: reorder with delay_ms or jitter_ms: a delayed message is not held back \
+                 behind the next one as well (jitter reorders already); give one or the other"
+            ));
+        }
         let ms_ns = |ms: f64| (ms * 1e6).round() as u64;
         let mut outages = Vec::new();
         for [start, dur] in &r.outages {
@@ -299,9 +305,15 @@ impl Faults {
         let c = &self.counters;
         // Due: delayed ones whose time has come, in the order of their release.
         let mut out = Vec::new();
-        held.delayed.sort_by_key(|(at, n, _)| (*at, *n));
-        let due = held.delayed.partition_point(|(at, _, _)| *at <= t_ns);
-        out.extend(held.delayed.drain(..due).map(|(_, _, p)| p));
+        while held
+            .delayed
+            .peek()
+            .is_some_and(|std::cmp::Reverse((at, _, _))| *at <= t_ns)
+        {
+            if let Some(std::cmp::Reverse((_, _, p))) = held.delayed.pop() {
+                out.push(p);
+            }
+        }
         let behind = std::mem::take(&mut held.behind_next);
         // One message of a stream per sim time, but for the start-up republications.
         let seq = if t_ns == 0 {
@@ -335,7 +347,8 @@ impl Faults {
             c.delayed[i].fetch_add(1, Ordering::Relaxed);
             for p in these {
                 held.arrivals += 1;
-                held.delayed.push((t_ns + delay, held.arrivals, p));
+                held.delayed
+                    .push(std::cmp::Reverse((t_ns + delay, held.arrivals, p)));
             }
         } else if self.uniform(i, seq, 6) < sf.reorder {
             c.reordered[i].fetch_add(1, Ordering::Relaxed);
@@ -550,5 +563,7 @@ mod tests {
         assert!(e.contains("jitter_ms = -1"), "{e}");
         let e = err("seed = 1\n[[rule]]\nstream = \"*\"\nreorder = 2.0\n");
         assert!(e.contains("reorder = 2"), "{e}");
+        let e = err("seed = 1\n[[rule]]\nstream = \"*\"\nreorder = 0.1\njitter_ms = 2.0\n");
+        assert!(e.contains("one or the other"), "{e}");
     }
 }

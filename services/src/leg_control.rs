@@ -150,13 +150,15 @@ impl CommandPairing {
             let t = state.header.sim_time_ns;
             let newest = self
                 .states
-                .values()
-                .last()
-                .map_or(t, |s| s.header.sim_time_ns);
+                .last_key_value()
+                .map_or(t, |(_, s)| s.header.sim_time_ns);
             let beyond = |since: u64| self.stale_ns.is_some_and(|b| t.saturating_sub(since) > b);
             // Held commands carried on too long, or this state waited too long for its own.
             let too_long_held = self.fresh_ns.is_some_and(beyond);
-            let waited_too_long = self.stale_ns.is_some_and(|b| newest.saturating_sub(t) > b);
+            // (Only where no barrier ever came: a lockstep loop settles lost commands by its
+            // barriers, and which states are there when this runs depends on timing.)
+            let waited_too_long = self.settled_ns.is_none()
+                && self.stale_ns.is_some_and(|b| newest.saturating_sub(t) > b);
             let cmds = match &self.last {
                 // The first state holds, but only once the planner has answered that very
                 // state: then it is up, and the next ones will come. A state from before the
