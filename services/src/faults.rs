@@ -26,6 +26,8 @@
 //! reorder = 0.0              # probability that it is held back and sent after the next one
 //! ```
 //!
+//! `reorder` and a delay on one stream are refused together: jitter reorders already.
+//!
 //! Delays are in sim time, and a held message goes out with the first message of its stream
 //! published at or after its release (before it), so a delay takes effect at the granularity of
 //! the stream's period (the control rate for the loop's streams). In lockstep the loop waits for
