@@ -511,9 +511,16 @@ async fn delayed_and_reordered_messages_are_late_never_out_of_order() {
     assert!(r.phases.len() >= 3, "{:?}", r.phases);
     assert_eq!(phases(r), phases(b));
     assert_eq!(r.missed_ticks, b.missed_ticks);
-    // (Leg control counts on until it is stopped: the plant's last reading, in flight when the
-    // plant ends, is answered or not.)
-    assert!(r.held_commands.abs_diff(b.held_commands) <= 1);
+    // (Leg control counts on until it is stopped, after the plant's last tick: the readings
+    // still in flight then (two in lockstep), whose commands may be held back, are answered or
+    // not, as the stop comes. The ticks the plant stepped are the same, as the ground truth
+    // below says.)
+    assert!(
+        r.held_commands.abs_diff(b.held_commands) <= 3,
+        "{} and {} held",
+        r.held_commands,
+        b.held_commands
+    );
     assert_eq!(r.metrics, b.metrics, "the same ground truth");
     assert_eq!(r.faults, b.faults);
     eprintln!(
