@@ -179,21 +179,24 @@ impl Scenario {
                 "--step-height must be in [0, 1] m, got {height}"
             )));
         }
-        if !(self.step_distance.is_finite() && self.step_distance > 0.0 && self.step_distance < 3.0)
-        {
-            return Err(bad_input(anyhow::anyhow!(
-                "--step-distance must be in (0, 3) m, got {}",
-                self.step_distance
-            )));
-        }
-        if !(self.seconds.is_finite() && self.seconds > 0.0 && self.seconds <= 3600.0) {
-            return Err(bad_input(anyhow::anyhow!(
-                "--seconds must be in (0, 3600], got {}",
-                self.seconds
-            )));
-        }
+        check_run(self.step_distance, self.seconds)?;
         Ok(Terrain::step_ahead(config, height, self.step_distance))
     }
+}
+
+/// `--step-distance` and `--seconds` of a climb (`hwlv climb`, `hwlv service`, `hwlv sweep`).
+pub(super) fn check_run(step_distance: f64, seconds: f64) -> Result<(), CliError> {
+    if !(step_distance.is_finite() && step_distance > 0.0 && step_distance < 3.0) {
+        return Err(bad_input(anyhow::anyhow!(
+            "--step-distance must be in (0, 3) m, got {step_distance}"
+        )));
+    }
+    if !(seconds.is_finite() && seconds > 0.0 && seconds <= 3600.0) {
+        return Err(bad_input(anyhow::anyhow!(
+            "--seconds must be in (0, 3600], got {seconds}"
+        )));
+    }
+    Ok(())
 }
 
 /// A tokio runtime for the commands that talk over zenoh.

@@ -72,18 +72,7 @@ fn summary(rows: &[SweepRow], wheel_diameter_m: f64) -> String {
 pub fn run(cli: &Cli, args: &SweepArgs, out: &mut dyn Write) -> Result<(), CliError> {
     let config = load_config(cli)?;
     let heights = parse_heights(&args.heights).map_err(|e| bad_input(anyhow::anyhow!(e)))?;
-    if !(args.step_distance.is_finite() && args.step_distance > 0.0 && args.step_distance < 3.0) {
-        return Err(bad_input(anyhow::anyhow!(
-            "--step-distance must be in (0, 3) m, got {}",
-            args.step_distance
-        )));
-    }
-    if !(args.seconds.is_finite() && args.seconds > 0.0 && args.seconds <= 3600.0) {
-        return Err(bad_input(anyhow::anyhow!(
-            "--seconds must be in (0, 3600], got {}",
-            args.seconds
-        )));
-    }
+    super::climb::check_run(args.step_distance, args.seconds)?;
     if args.jobs == Some(0) {
         return Err(bad_input(anyhow::anyhow!("--jobs must be at least 1")));
     }
