@@ -33,7 +33,7 @@ pub const MAGIC: [u8; 4] = *b"HWLV";
 
 /// Version of the wire format. Any change to the bytes of any message, or to the meaning or
 /// unit of a field, bumps it; receivers refuse every other version.
-pub const PROTOCOL_VERSION: u16 = 3;
+pub const PROTOCOL_VERSION: u16 = 4;
 
 /// Length of the fixed frame prefix (magic, version, kind, reserved, length), in bytes.
 pub const FRAME_PREFIX_LEN: usize = 12;
@@ -218,6 +218,7 @@ fn put_sensor_readings(w: &mut Writer<'_>, m: &SensorReadings) {
         w.f64(leg.wheel_rate_rad_s);
         w.f64(leg.spring_extension_m);
         w.f64(leg.spring_torsion_rad);
+        w.f64s(&leg.joint_goals_rad);
     }
     w.f64(m.imu.roll_rad);
     w.f64(m.imu.pitch_rad);
@@ -236,6 +237,7 @@ fn get_sensor_readings(r: &mut Reader<'_>, header: Header) -> Result<SensorReadi
             wheel_rate_rad_s: r.f64(n::WHEEL_RATE_RAD_S[i])?,
             spring_extension_m: r.f64(n::SPRING_EXTENSION_M[i])?,
             spring_torsion_rad: r.f64(n::SPRING_TORSION_RAD[i])?,
+            joint_goals_rad: r.f64s(n::JOINT_GOALS_RAD[i])?,
         })
     })?;
     let imu = Imu {
@@ -367,6 +369,7 @@ fn put_sensing_state(w: &mut Writer<'_>, m: &SensingState) {
     for leg in &m.legs {
         w.f64s(&leg.force_sensor_n);
         w.f64s(&leg.force_world_n);
+        w.opt_f64s(&leg.contact_force_world_n);
         w.f64s(&leg.ankle_platform_m);
         w.f64s(&leg.ankle_world_m);
         w.bool(leg.contact);
@@ -386,6 +389,7 @@ fn get_sensing_state(r: &mut Reader<'_>, header: Header) -> Result<SensingState,
         Ok(LegSensing {
             force_sensor_n: r.f64s(n::FORCE_SENSOR_N[i])?,
             force_world_n: r.f64s(n::FORCE_WORLD_N[i])?,
+            contact_force_world_n: r.opt_f64s(n::CONTACT_FORCE_WORLD_N[i])?,
             ankle_platform_m: r.f64s(n::ANKLE_PLATFORM_M[i])?,
             ankle_world_m: r.f64s(n::ANKLE_WORLD_M[i])?,
             contact: r.bool(n::CONTACT[i])?,
@@ -446,6 +450,10 @@ fn put_leg_commands(w: &mut Writer<'_>, m: &LegCommands) {
             }
             LegCommand::Brake => w.u8(6),
             LegCommand::Coast => w.u8(7),
+            LegCommand::ChassisVelocity { velocity_world_m_s } => {
+                w.u8(8);
+                w.f64s(velocity_world_m_s);
+            }
         }
     }
     w.u64(m.source_seq);
@@ -477,6 +485,9 @@ fn get_leg_commands(r: &mut Reader<'_>, header: Header) -> Result<LegCommands, D
             },
             6 => LegCommand::Brake,
             7 => LegCommand::Coast,
+            8 => LegCommand::ChassisVelocity {
+                velocity_world_m_s: r.f64s(n::CHASSIS_VELOCITY_VELOCITY_WORLD_M_S[i])?,
+            },
             tag => {
                 return Err(DecodeError::InvalidTag {
                     field: n::COMMAND[i],

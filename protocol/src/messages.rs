@@ -219,6 +219,10 @@ pub struct LegReading {
     pub spring_extension_m: f64,
     /// Torsional spring deflection θ − θ0, rad.
     pub spring_torsion_rad: f64,
+    /// The position goal each joint's drive holds (θ1, θ2, θ3), rad, as the drives report it
+    /// with the encoders: the last target it took (clamped to the joint's range), or the one it
+    /// holds on its watchdog. With the encoders it gives each servo's torque (its known law).
+    pub joint_goals_rad: [f64; 3],
 }
 
 /// What the chassis IMU reads.
@@ -353,6 +357,13 @@ pub struct LegSensing {
     pub force_sensor_n: [f64; 3],
     /// The same force in {W} (levelled with IMU roll and pitch), N.
     pub force_world_n: [f64; 3],
+    /// The ground's whole force on the wheel in {W}, estimated, N: the sensor's two components
+    /// in the leg plane (the wheel's weight added back) and the one across it, which the sensor
+    /// cannot see, from the abduction servo's torque (its stiffness × goal − encoder) less the
+    /// leg's own weight. Its z is the leg's share of the load. `None` when the component across
+    /// the plane cannot be resolved: the abduction joint at its end stop (the stop, not the
+    /// servo, then carries the load) or the contact without a lever about the θ1 axis.
+    pub contact_force_world_n: Option<[f64; 3]>,
     /// Ankle (sensor tip, wheel axle) position in {P}, by forward kinematics, m.
     pub ankle_platform_m: [f64; 3],
     /// Ankle position in {W} axes (levelled by IMU roll and pitch), relative to {P}'s origin
@@ -433,6 +444,13 @@ pub enum LegCommand {
     /// Hold the leg, let the wheel roll free with no torque (wire tag 7): stored traction in
     /// the legs relaxes by rolling.
     Coast,
+    /// Stance leg: move the tip at −v in {W} with the wheel locked, so the chassis moves at +v
+    /// over it: the continuous form of [`LegCommand::ChassisShift`], for small corrections that
+    /// follow a measurement (wire tag 8).
+    ChassisVelocity {
+        /// Chassis velocity wanted, in {W}, m/s.
+        velocity_world_m_s: [f64; 3],
+    },
 }
 
 /// Planner → leg control: one command per leg.

@@ -56,8 +56,9 @@ fn variant_coverage() {
         LegCommand::Drive { .. } => 5,
         LegCommand::Brake => 6,
         LegCommand::Coast => 7,
+        LegCommand::ChassisVelocity { .. } => 8,
     };
-    for tag in 0..8 {
+    for tag in 0..9 {
         assert!(
             commands.iter().any(|c| cmd_tag(c) == tag),
             "LegCommand {tag}"
@@ -98,7 +99,7 @@ fn encode_into_reuses_and_clears_the_buffer() {
 
 #[test]
 fn wrong_version_is_refused() {
-    for version in [0u16, 1, 2, 4, 0x0300, u16::MAX] {
+    for version in [0u16, 1, 2, 3, 5, 0x0400, u16::MAX] {
         let mut bytes = frame(common::sensor_readings());
         bytes[4..6].copy_from_slice(&version.to_le_bytes());
         let err = decode(&bytes).unwrap_err();
@@ -301,9 +302,19 @@ fn nan_is_refused_naming_the_field() {
 #[test]
 fn invalid_bool_and_tags() {
     let body = body_offset();
-    // sensing_state: leg1's contact byte follows 12 f64.
+    // sensing_state: leg1's whole contact force (an option) follows 6 f64, its contact byte 15
+    // f64 and that option's flag.
     let mut bytes = frame(common::sensing_state());
-    bytes[body + 96] = 2;
+    bytes[body + 48] = 2;
+    assert_eq!(
+        decode(&bytes),
+        Err(DecodeError::InvalidTag {
+            field: "sensing_state.legs[0].contact_force_world_n",
+            tag: 2
+        })
+    );
+    let mut bytes = frame(common::sensing_state());
+    bytes[body + 121] = 2;
     assert_eq!(
         decode(&bytes),
         Err(DecodeError::InvalidBool {
@@ -323,12 +334,12 @@ fn invalid_bool_and_tags() {
     );
     // leg_commands: the first byte of the body is leg1's command tag.
     let mut bytes = frame(common::leg_commands());
-    bytes[body] = 8;
+    bytes[body] = 9;
     assert_eq!(
         decode(&bytes),
         Err(DecodeError::InvalidTag {
             field: "leg_commands.legs[0].command",
-            tag: 8
+            tag: 9
         })
     );
     // planner_status: phase, then lifted_leg flag and value.

@@ -67,14 +67,16 @@ fn pose() -> BoxedStrategy<Pose> {
 }
 
 fn sensor_readings() -> BoxedStrategy<SensorReadings> {
-    let leg = (v3(), v3(), prop::array::uniform4(finite())).prop_map(|(a, r, s)| LegReading {
-        joint_angles_rad: a,
-        joint_rates_rad_s: r,
-        wheel_angle_rad: s[0],
-        wheel_rate_rad_s: s[1],
-        spring_extension_m: s[2],
-        spring_torsion_rad: s[3],
-    });
+    let leg =
+        (v3(), v3(), prop::array::uniform4(finite()), v3()).prop_map(|(a, r, s, g)| LegReading {
+            joint_angles_rad: a,
+            joint_rates_rad_s: r,
+            wheel_angle_rad: s[0],
+            wheel_rate_rad_s: s[1],
+            spring_extension_m: s[2],
+            spring_torsion_rad: s[3],
+            joint_goals_rad: g,
+        });
     let imu = prop::array::uniform4(finite()).prop_map(|v| Imu {
         roll_rad: v[0],
         pitch_rad: v[1],
@@ -142,6 +144,7 @@ fn sensing_state() -> BoxedStrategy<SensingState> {
     let leg = (
         v3(),
         v3(),
+        prop::option::of(v3()),
         v3(),
         v3(),
         any::<bool>(),
@@ -149,9 +152,10 @@ fn sensing_state() -> BoxedStrategy<SensingState> {
         finite(),
     )
         .prop_map(
-            |(fs, fw, ap, aw, contact, step_detected, travel)| LegSensing {
+            |(fs, fw, fc, ap, aw, contact, step_detected, travel)| LegSensing {
                 force_sensor_n: fs,
                 force_world_n: fw,
+                contact_force_world_n: fc,
                 ankle_platform_m: ap,
                 ankle_world_m: aw,
                 contact,
@@ -204,6 +208,9 @@ fn leg_command() -> BoxedStrategy<LegCommand> {
         finite().prop_map(|w| LegCommand::Drive { wheel_rad_s: w }),
         Just(LegCommand::Brake),
         Just(LegCommand::Coast),
+        v3().prop_map(|v| LegCommand::ChassisVelocity {
+            velocity_world_m_s: v
+        }),
     ]
     .boxed()
 }

@@ -22,13 +22,14 @@ fn expected_lines(m: &SensorReadings) -> Vec<(String, Vec<String>)> {
     ];
     let floats = |v: &[f64]| v.iter().map(|x| format!("{:e}", x)).collect::<Vec<_>>();
     for (i, leg) in m.legs.iter().enumerate() {
-        let fields: [(&str, &[f64]); 6] = [
+        let fields: [(&str, &[f64]); 7] = [
             ("joint_angles_rad", &leg.joint_angles_rad),
             ("joint_rates_rad_s", &leg.joint_rates_rad_s),
             ("wheel_angle_rad", &[leg.wheel_angle_rad]),
             ("wheel_rate_rad_s", &[leg.wheel_rate_rad_s]),
             ("spring_extension_m", &[leg.spring_extension_m]),
             ("spring_torsion_rad", &[leg.spring_torsion_rad]),
+            ("joint_goals_rad", &leg.joint_goals_rad),
         ];
         for (name, values) in fields {
             out.push((format!("legs[{i}].{name}"), floats(values)));

@@ -387,6 +387,7 @@ pub fn example_sensor_readings(config: &Config) -> Result<proto::Message, proto:
             wheel_rate_rad_s: 2.0,
             spring_extension_m: -0.0034,
             spring_torsion_rad: 0.0012,
+            joint_goals_rad: [q[0] + 0.001, q[1] - 0.002, q[2] + 0.003],
         }
     });
     Ok(proto::Message::SensorReadings(proto::SensorReadings {

@@ -4,7 +4,8 @@
 //! Each leg keeps a *commanded* tip position in {P}. Commands move it: towards a target at a
 //! capped speed (tip position control by velocity from the position error), at a velocity in {W}
 //! (eq. 4-5, with the IMU's roll and pitch), by the hybrid force law of eq. (11) for climbing, or
-//! by −Δ for a chassis shift with the wheel locked. Joint targets follow by inverse kinematics of
+//! by −Δ for a chassis shift with the wheel locked, or at −v for a chassis moving at v over its
+//! locked wheels. Joint targets follow by inverse kinematics of
 //! the commanded tip, with the joint-rate feed-forward `θ̇ = J⁺ v` from the damped pseudo-inverse
 //! of the Jacobian. A stance leg whose tip moves along the ground turns its wheel by eq. (7):
 //! `|ω| = |v| / r_w`, direction of `F × v`.
@@ -296,7 +297,9 @@ fn command_is_finite(c: &proto::LegCommand) -> bool {
             target_platform_m,
             max_speed_m_s,
         } => finite(target_platform_m) && max_speed_m_s.is_finite() && *max_speed_m_s >= 0.0,
-        C::TipVelocity { velocity_world_m_s } => finite(velocity_world_m_s),
+        C::TipVelocity { velocity_world_m_s } | C::ChassisVelocity { velocity_world_m_s } => {
+            finite(velocity_world_m_s)
+        }
         C::HybridForce {
             force_x_desired_n,
             kp_m_s_per_n,
@@ -451,6 +454,10 @@ impl LegControl {
                     (Vector3::zeros(), proto::WheelCommand::Brake)
                 }
                 proto::LegCommand::Coast => (Vector3::zeros(), proto::WheelCommand::Free),
+                proto::LegCommand::ChassisVelocity { velocity_world_m_s } => {
+                    let v_w = cap(Vector3::from(*velocity_world_m_s), self.max_speed);
+                    (-(p_from_w * v_w), proto::WheelCommand::Brake)
+                }
                 proto::LegCommand::Drive { wheel_rad_s } => (
                     Vector3::zeros(),
                     proto::WheelCommand::Velocity {
@@ -531,6 +538,7 @@ impl LegControl {
             };
             st.velocity_p = v_p;
             let next = st.tip_m + v_p * dt;
+            let mut wheel = wheel;
             match model.leg(leg).inverse(&next, 0.0) {
                 Ok(sol) => {
                     st.tip_m = next;
@@ -541,12 +549,21 @@ impl LegControl {
                     // sideways along the edge of the workspace (a leg lowered beyond its reach
                     // would otherwise slide back towards its hip: off a step, onto a face).
                     self.counts.unreachable += 1;
+                    let before = st.tip_m;
                     for axis in 0..3 {
                         let mut c = st.tip_m;
                         c[axis] = next[axis];
                         if let Ok(sol) = model.leg(leg).inverse(&c, 0.0) {
                             st.tip_m = c;
                             st.angles = sol.angles;
+                        }
+                    }
+                    // A wheel rolls with its tip (eq. 7): where the tip could not follow along
+                    // the ground, a rolling wheel would drive the chassis instead.
+                    let made = st.tip_m - before;
+                    if (made.x - v_p.x * dt).abs() > 0.5 * (v_p.x * dt).abs() {
+                        if let proto::WheelCommand::Velocity { .. } = wheel {
+                            wheel = proto::WheelCommand::Brake;
                         }
                     }
                 }
@@ -936,6 +953,56 @@ mod tests {
                 "{moved}"
             );
         }
+    }
+
+    #[test]
+    fn chassis_velocity_moves_tips_against_it_with_wheels_braked() {
+        let c = Config::default();
+        let mut lc = LegControl::new(&c);
+        let s = sensing(&c);
+        let v = proto::LegCommand::ChassisVelocity {
+            velocity_world_m_s: [0.002, -0.004, 0.0],
+        };
+        let cmd: [proto::LegCommand; 4] = std::array::from_fn(|_| v.clone());
+        for _ in 0..500 {
+            let t = lc.step(&s, &cmd, 0.001);
+            assert!(t.legs.iter().all(|l| l.wheel == proto::WheelCommand::Brake));
+        }
+        let m = RobotModel::from_config(&c);
+        for (tip, nominal) in lc.commanded_tips().unwrap().iter().zip(m.nominal_ankles()) {
+            let moved = tip - nominal;
+            assert!(
+                (moved - Vector3::new(-0.001, 0.002, 0.0)).norm() < 1e-9,
+                "{moved}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_wheel_whose_tip_cannot_follow_along_the_ground_is_braked() {
+        let c = Config::default();
+        let mut lc = LegControl::new(&c);
+        let s = sensing(&c);
+        // Far ahead of the hip, out of reach: the tip stops at the edge of its workspace.
+        let m = RobotModel::from_config(&c);
+        let far = m.nominal_ankles()[0] + Vector3::new(1.0, 0.0, 0.0);
+        let mut cmd: [proto::LegCommand; 4] = Default::default();
+        cmd[0] = proto::LegCommand::TipPosition {
+            target_platform_m: far.coords.into(),
+            max_speed_m_s: 0.05,
+        };
+        let mut rolled = 0;
+        for _ in 0..20_000 {
+            let t = lc.step(&s, &cmd, 0.001);
+            if matches!(t.legs[0].wheel, proto::WheelCommand::Velocity { .. }) {
+                rolled += 1;
+            }
+        }
+        // It rolled while the tip moved, and brakes once the tip can go no farther.
+        assert!(rolled > 0);
+        let t = lc.step(&s, &cmd, 0.001);
+        assert_eq!(t.legs[0].wheel, proto::WheelCommand::Brake);
+        assert!(lc.counts().unreachable > 0);
     }
 
     #[test]

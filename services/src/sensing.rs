@@ -16,6 +16,10 @@ use hwlv_sim::kinematics::{world_from_platform, JointAngles};
 use hwlv_sim::sensor::world_from_sensor;
 use hwlv_sim::{centre_of_pressure, Config, LegId, RobotModel, SpringDeflection};
 
+/// How close to an end stop of θ1 the abduction servo's torque no longer tells the load, rad
+/// (1°).
+const END_STOP_RAD: f64 = 0.017_453_292_519_943_295;
+
 /// The sensing core.
 #[derive(Clone, Debug)]
 pub struct Sensing {
@@ -25,6 +29,9 @@ pub struct Sensing {
     contact_n: f64,
     /// Weight hanging below each linear spring (wheel and slider), N.
     hanging_n: f64,
+    /// The abduction servo's law (stiffness, torque limit): its torque from goal and encoder.
+    abduction_kp: f64,
+    abduction_max_nm: f64,
     /// How long each leg's F_x has been below −threshold, s.
     below_s: [f64; 4],
     last_time_ns: Option<u64>,
@@ -40,6 +47,8 @@ impl Sensing {
             hold_s: config.detection.hold_s,
             contact_n: config.detection.contact_force_n,
             hanging_n,
+            abduction_kp: config.servo.abduction_kp_nm_per_rad,
+            abduction_max_nm: config.servo.hip_max_torque_nm,
             below_s: [0.0; 4],
             last_time_ns: None,
         }
@@ -59,9 +68,14 @@ impl Sensing {
         self.last_time_ns = Some(r.header.sim_time_ns);
         let (roll, pitch) = (r.imu.roll_rad, r.imu.pitch_rad);
         let w_from_p = world_from_platform(roll, pitch);
+        let p_from_w = w_from_p.inverse();
+        let gravity_p = p_from_w * Vector3::new(0.0, 0.0, -self.model.gravity_m_s2);
         let mut legs: [proto::LegSensing; 4] = Default::default();
         let mut points = Vec::with_capacity(4);
+        // Each loaded wheel's share: the whole force's z, or (when any leg's cannot be
+        // resolved) the sensor's F_z with the weight below the spring, for every leg alike.
         let mut loads = Vec::with_capacity(4);
+        let mut sensor_loads = Vec::with_capacity(4);
         for leg in LegId::ALL {
             let i = leg.index();
             let l = &r.legs[i];
@@ -80,6 +94,25 @@ impl Sensing {
             let ankle_w = w_from_p * ankle_p;
             let hanging = self.model.hanging_reading_at_n(&w_from_4);
             let contact = fw.z > -hanging + self.contact_n;
+            // The servo's torque by its law (at rest: stiffness × (goal − encoder), limited).
+            let abduction_nm = (self.abduction_kp * (l.joint_goals_rad[0] - q[0]))
+                .clamp(-self.abduction_max_nm, self.abduction_max_nm);
+            // At its end stop the stop, not the servo, carries the abduction moment.
+            let free = g.limits[0].min_rad + END_STOP_RAD < q[0]
+                && q[0] < g.limits[0].max_rad - END_STOP_RAD;
+            let whole = free
+                .then(|| {
+                    self.model.contact_force_platform(
+                        leg,
+                        &q,
+                        &(p_from_w * fw),
+                        abduction_nm,
+                        &gravity_p,
+                    )
+                })
+                .flatten()
+                .map(|f| w_from_p * f);
+
             let pushed = fw.x < -self.threshold_n && contact;
             if pushed {
                 self.below_s[i] += dt;
@@ -87,13 +120,14 @@ impl Sensing {
                 self.below_s[i] = 0.0;
             }
             if contact {
-                // Ground normal = spring force + the weight below the spring.
                 points.push(Point2::new(ankle_w.x, ankle_w.y));
-                loads.push(fw.z + hanging);
+                loads.extend(whole.map(|f| f.z));
+                sensor_loads.push(fw.z + hanging);
             }
             legs[i] = proto::LegSensing {
                 force_sensor_n: f4.into(),
                 force_world_n: fw.into(),
+                contact_force_world_n: whole.map(Into::into),
                 ankle_platform_m: ankle_p.coords.into(),
                 ankle_world_m: ankle_w.coords.into(),
                 contact,
@@ -101,6 +135,11 @@ impl Sensing {
                 wheel_travel_m: r.legs[i].wheel_angle_rad * self.model.wheel_radius_m,
             };
         }
+        let loads = if loads.len() == points.len() {
+            loads
+        } else {
+            sensor_loads
+        };
         let cop = centre_of_pressure(&points, &loads).ok().map(|c| [c.x, c.y]);
         // The sequence number of the readings it answers: a restarted sensing service goes on
         // where the last one stopped, and every receiver's sequence filter accepts it.
@@ -126,17 +165,27 @@ pub fn force_world(s: &proto::SensingState, leg: LegId) -> Vector3<f64> {
 mod tests {
     use super::*;
 
+    /// Readings at the nominal posture, level, each sensor tip pushed by `forces` (in {W},
+    /// the hanging weight taken off), each abduction servo's goal where its torque holds the
+    /// leg against that force (no force across the leg plane).
     fn reading(config: &Config, forces: [Vector3<f64>; 4], t_ns: u64) -> proto::SensorReadings {
         let m = RobotModel::from_config(config);
+        let gravity = Vector3::new(0.0, 0.0, -m.gravity_m_s2);
         let legs = std::array::from_fn(|i| {
             let g = &m.legs[i];
             let d = m
                 .sensor
                 .deflection_from_world_force(g, &g.nominal, 0.0, 0.0, &forces[i]);
+            let hanging = gravity * (m.hanging_weight_n() / m.gravity_m_s2);
+            let tau =
+                m.abduction_torque_nm(LegId::ALL[i], &g.nominal, &(forces[i] - hanging), &gravity);
+            let mut goals: [f64; 3] = g.nominal.into();
+            goals[0] += tau / config.servo.abduction_kp_nm_per_rad;
             proto::LegReading {
                 joint_angles_rad: g.nominal.into(),
                 spring_extension_m: d.extension_m,
                 spring_torsion_rad: d.torsion_rad,
+                joint_goals_rad: goals,
                 ..Default::default()
             }
         });
@@ -173,6 +222,29 @@ mod tests {
         // The ankle sits where the deflected FK puts it: ~3 mm above the rigid FK under 20 N.
         let rigid = RobotModel::from_config(&c).nominal_ankles()[1];
         assert!(out.legs[1].ankle_platform_m[2] > rigid.z + 0.003);
+    }
+
+    #[test]
+    fn the_whole_contact_force_is_unknown_at_an_abduction_end_stop() {
+        let c = Config::default();
+        let mut s = Sensing::new(&c);
+        let f = [Vector3::new(0.0, 0.0, 25.0); 4];
+        let out = s.step(&reading(&c, f, 0));
+        for l in &out.legs {
+            let whole = l.contact_force_world_n.unwrap();
+            // The wheel's load: the tip's force and the weight hanging below the spring.
+            assert!(
+                (whole[2] - 25.0 - s.hanging_weight_n()).abs() < 1e-6,
+                "{whole:?}"
+            );
+            assert!(whole[1].abs() < 1e-6, "{whole:?}");
+        }
+        let mut r = reading(&c, f, 1_000_000);
+        let limit = RobotModel::from_config(&c).legs[2].limits[0].min_rad;
+        r.legs[2].joint_angles_rad[0] = limit;
+        let out = s.step(&r);
+        assert_eq!(out.legs[2].contact_force_world_n, None);
+        assert!(out.legs[1].contact_force_world_n.is_some());
     }
 
     #[test]

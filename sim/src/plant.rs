@@ -841,6 +841,7 @@ impl Plant {
                 spring_extension_m: ext,
                 // The paper's θ − θ0 is measured about −z4.
                 spring_torsion_rad: -phi - self.config.sensor.rest_angle_rad,
+                joint_goals_rad: self.servos[i].position_rad,
             };
         }
         let mut imu = self.imu_truth();

@@ -21,6 +21,21 @@ pub struct LegMassPoints {
     pub wheel_m: Point3<f64>,
 }
 
+impl LegMassPoints {
+    /// Each part's mass point with its mass: hip, thigh, shank, the sensor's arm and slider
+    /// (half the sensor each), wheel.
+    pub fn with_masses(&self, m: &LegMasses) -> [(Point3<f64>, f64); 6] {
+        [
+            (self.hip_m, m.hip_kg),
+            (self.thigh_m, m.thigh_kg),
+            (self.shank_m, m.shank_kg),
+            (self.sensor_arm_m, 0.5 * m.sensor_kg),
+            (self.sensor_slider_m, 0.5 * m.sensor_kg),
+            (self.wheel_m, m.wheel_kg),
+        ]
+    }
+}
+
 /// The joints along one leg in {P}, from the hip to the wheel axle (springs at rest).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LegJoints {
@@ -53,6 +68,16 @@ impl LegMasses {
     pub fn links_kg(&self) -> f64 {
         self.hip_kg + self.thigh_kg + self.shank_kg + self.sensor_kg
     }
+}
+
+/// One leg's moment balance about its θ1 axis: the knee axis z4 (normal to the leg plane), the
+/// moment of the leg's link weights, and the moment arm (`x × r`) of the contact point with its
+/// component along z4 (the lever of a force across the leg plane).
+struct AbductionBalance {
+    z4: Vector3<f64>,
+    weights_nm: f64,
+    arm: Vector3<f64>,
+    lever_m: f64,
 }
 
 /// The whole robot's geometry and mass distribution.
@@ -250,6 +275,75 @@ impl RobotModel {
         }
     }
 
+    /// The ground's whole force on one wheel, in {P} axes, from what the robot measures: the
+    /// sensor's force at the tip in {P} (`sensed_p`, eq. 6 before levelling), the joint encoders
+    /// `q`, the torque the abduction servo applies (`abduction_torque_nm`, about +x of {P}, the
+    /// θ1 axis) and gravity in {P} (`gravity_p`, from IMU roll and pitch).
+    ///
+    /// The 2-DoF sensor sees the force in the leg's plane only (x4, y4). The component across
+    /// it, along z4, follows from the leg's balance about the θ1 axis: the servo's torque, the
+    /// moments of the leg's own link weights and of the contact force (taken below the axle by a
+    /// wheel radius) sum to zero. The in-plane part is the sensed force with the weight hanging
+    /// below the spring added back. `None` when the contact has no lever about the θ1 axis
+    /// across the leg plane (the component cannot be resolved).
+    pub fn contact_force_platform(
+        &self,
+        leg: LegId,
+        q: &JointAngles,
+        sensed_p: &Vector3<f64>,
+        abduction_torque_nm: f64,
+        gravity_p: &Vector3<f64>,
+    ) -> Option<Vector3<f64>> {
+        let b = self.abduction_balance(leg, q, gravity_p);
+        let hanging = gravity_p * (self.hanging_weight_n() / self.gravity_m_s2);
+        let in_plane = sensed_p - (hanging - b.z4 * b.z4.dot(&hanging));
+        (b.lever_m.abs() > 1e-3).then(|| {
+            let across = (-abduction_torque_nm - b.weights_nm - b.arm.dot(&in_plane)) / b.lever_m;
+            in_plane + b.z4 * across
+        })
+    }
+
+    /// The torque the abduction servo applies, about +x of {P}, when the ground pushes the
+    /// wheel with `contact_p` (in {P}) at joint angles `q` under gravity `gravity_p`: the
+    /// balance [`Self::contact_force_platform`] solves, the other way round.
+    pub fn abduction_torque_nm(
+        &self,
+        leg: LegId,
+        q: &JointAngles,
+        contact_p: &Vector3<f64>,
+        gravity_p: &Vector3<f64>,
+    ) -> f64 {
+        let b = self.abduction_balance(leg, q, gravity_p);
+        -b.weights_nm - b.arm.dot(contact_p)
+    }
+
+    /// The terms of one leg's moment balance about its θ1 axis (+x of {P} through the hip).
+    fn abduction_balance(
+        &self,
+        leg: LegId,
+        q: &JointAngles,
+        gravity_p: &Vector3<f64>,
+    ) -> AbductionBalance {
+        let g = self.leg(leg);
+        let hip = Point3::from(g.hip_in_platform_m);
+        let moment_arm = |p: &Point3<f64>| Vector3::x().cross(&(p - hip));
+        let z4 = g.platform_from_ankle_rotation(q) * Vector3::z();
+        let contact = g.ankle_in_platform(q) + gravity_p.normalize() * self.wheel_radius_m;
+        let weights_nm = self
+            .leg_mass_points(leg, q)
+            .with_masses(&self.leg_masses)
+            .iter()
+            .map(|(p, kg)| moment_arm(p).dot(&(gravity_p * *kg)))
+            .sum();
+        let arm = moment_arm(&contact);
+        AbductionBalance {
+            z4,
+            weights_nm,
+            lever_m: arm.dot(&z4),
+            arm,
+        }
+    }
+
     /// The ankle (wheel axle) in {P} from the joint encoders *and* the sensor's two spring
     /// deflections: the shank's rigid part to the torsion pivot, the arm turned by the torsion
     /// (θ − θ0 about −z4, section III.C), then the spring at its measured length `L0 + ext`.
@@ -373,5 +467,29 @@ mod tests {
         q[2][1] += 0.3; // leg3 hip pitch forward
         let after = m.centre_of_gravity(&q).0;
         assert!(after.x > before.x + 1e-3, "{before} → {after}");
+    }
+
+    #[test]
+    fn the_whole_contact_force_comes_back_from_the_sensed_part_and_the_abduction_torque() {
+        let m = RobotModel::from_config(&Config::default());
+        let gravity_p = crate::kinematics::world_from_platform(0.03, -0.05).inverse()
+            * Vector3::new(0.0, 0.0, -m.gravity_m_s2);
+        let hanging = gravity_p * (m.hanging_weight_n() / m.gravity_m_s2);
+        for leg in LegId::ALL {
+            let mut q = m.nominal_angles()[leg.index()];
+            q[0] = if leg.is_right() { 0.4 } else { -0.3 };
+            let z4 = m.leg(leg).platform_from_ankle_rotation(&q) * Vector3::z();
+            // Along and up in the leg plane, and 8 N across it: the sensor sees only the
+            // in-plane part of (contact + hanging weight).
+            let up = Vector3::new(-3.0, 0.0, 30.0);
+            let contact = up - z4 * z4.dot(&up) + z4 * 8.0;
+            let tip = contact + hanging;
+            let sensed = tip - z4 * z4.dot(&tip);
+            let tau = m.abduction_torque_nm(leg, &q, &contact, &gravity_p);
+            let back = m
+                .contact_force_platform(leg, &q, &sensed, tau, &gravity_p)
+                .unwrap();
+            assert!((back - contact).norm() < 1e-9, "{leg}: {back} vs {contact}");
+        }
     }
 }

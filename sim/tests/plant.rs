@@ -412,20 +412,13 @@ fn standing_abduction_torques_balance_the_true_contact_forces() {
         let at = Point3::from(Vector3::from(contact.point_m) - chassis);
         let f = Vector3::from(contact.force_n);
         lateral = lateral.max(f.y.abs());
-        let mp = m.leg_mass_points(leg, &q);
-        let lm = &m.leg_masses;
         let g = Vector3::new(0.0, 0.0, -G);
-        let weights = [
-            (mp.hip_m, lm.hip_kg),
-            (mp.thigh_m, lm.thigh_kg),
-            (mp.shank_m, lm.shank_kg),
-            (mp.sensor_arm_m, 0.5 * lm.sensor_kg),
-            (mp.sensor_slider_m, 0.5 * lm.sensor_kg),
-            (mp.wheel_m, lm.wheel_kg),
-        ]
-        .iter()
-        .map(|(p, kg)| arm(p).dot(&(g * *kg)))
-        .sum::<f64>();
+        let weights = m
+            .leg_mass_points(leg, &q)
+            .with_masses(&m.leg_masses)
+            .iter()
+            .map(|(p, kg)| arm(p).dot(&(g * *kg)))
+            .sum::<f64>();
         let residual = torques[i][0] + arm(&at).dot(&f) + weights;
         println!(
             "{leg}: F {:.2?} N, residual {residual:+.3} N·m",

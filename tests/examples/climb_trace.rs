@@ -1,5 +1,7 @@
 //! Diagnostic: the direct loop on a step, printing every phase change with the ground truth
-//! (chassis pose and yaw, wheel contacts) beside what the planner saw.
+//! (chassis pose and yaw, wheel contacts) beside what the planner saw: each leg's sensed and
+//! true force in {4} and its whole contact-force estimate against the truth; at the end the
+//! support-load deviation of each lifted leg's judged phases (median, p90, p99, max).
 //!
 //! `cargo run --release -p hwlv-tests --example climb_trace -- HEIGHT [SECONDS] [STEP_X]`
 #![allow(clippy::unwrap_used)]
@@ -46,6 +48,7 @@ fn main() {
     let mut whole = ClimbObserver::new(plant.model().total_weight_n());
     let mut previous_phase = hwlv_protocol::Phase::Idle;
     let mut ticks = 0u64;
+    let mut devs: std::collections::BTreeMap<(usize, String), Vec<f64>> = Default::default();
     let trace_from: Option<f64> = std::env::var("HWLV_TRACE_FROM")
         .ok()
         .map(|v| v.parse().unwrap());
@@ -66,6 +69,30 @@ fn main() {
         plant.step();
         let truth = plant.truth();
         observer.observe(status.phase, status.lifted_leg, &truth);
+        // Each judged tick's load deviation, by lifted leg and phase (for percentiles).
+        if let Some(free) = status.lifted_leg {
+            let judged = matches!(
+                status.phase,
+                hwlv_protocol::Phase::Climbing
+                    | hwlv_protocol::Phase::EndOfStep
+                    | hwlv_protocol::Phase::Touchdown
+            );
+            let sup: Vec<f64> = LegId::ALL
+                .iter()
+                .filter(|l| **l != free)
+                .filter_map(|l| truth.legs[l.index()].contact.as_ref().map(|c| c.force_n[2]))
+                .collect();
+            if judged && truth.legs[free.index()].contact.is_none() && sup.len() == 3 {
+                let share = plant.model().total_weight_n() / 3.0;
+                let dev = sup
+                    .iter()
+                    .map(|f| (f - share).abs() / share)
+                    .fold(0.0, f64::max);
+                devs.entry((free.index(), format!("{:?}", status.phase)))
+                    .or_default()
+                    .push(dev);
+            }
+        }
         whole.observe(status.phase, status.lifted_leg, &truth);
         ticks += 1;
         if truth.terrain_contacts != last_contacts {
@@ -136,11 +163,12 @@ fn main() {
                 })
                 .collect();
             println!(
-                "  t {now:.2} {:?} ch({:.3},{:.3},{:.3}) {}",
+                "  t {now:.2} {:?} ch({:.3},{:.3},{:.3}) yaw {:+.2} {}",
                 planner.phase(),
                 p[0],
                 p[1],
                 p[2],
+                yaw_deg(truth.chassis.orientation_xyzw),
                 legs.join(" | ")
             );
         }
@@ -208,6 +236,58 @@ fn main() {
                 })
                 .collect();
             println!("          ankles in P {}", ap.join(" "));
+            // The true contact force (less the wheel's weight) and the sensed one, in {4}.
+            let fs_model = hwlv_sim::sensor::ForceSensor::from_config(&cfg.sensor);
+            let rd = plant.sensors();
+            let f4: Vec<String> = LegId::ALL
+                .iter()
+                .map(|l| {
+                    let r = &rd.legs[l.index()];
+                    let q = hwlv_sim::kinematics::JointAngles::from(r.joint_angles_rad);
+                    let d = hwlv_sim::sensor::SpringDeflection {
+                        extension_m: r.spring_extension_m,
+                        torsion_rad: r.spring_torsion_rad,
+                    };
+                    let rot = hwlv_sim::sensor::world_from_sensor(
+                        plant.model().leg(*l),
+                        &q,
+                        rd.imu.roll_rad,
+                        rd.imu.pitch_rad,
+                    );
+                    let sensed = fs_model.force_in_sensor(&d);
+                    let t = truth.legs[l.index()]
+                        .contact
+                        .as_ref()
+                        .map_or(nalgebra::Vector3::zeros(), |c| {
+                            nalgebra::Vector3::from(c.force_n)
+                        });
+                    let t4 = rot.inverse() * t;
+                    let x4 = rot * nalgebra::Vector3::x();
+                    format!(
+                        "{l} q({:.0},{:.0},{:.0})deg x4({:.2},{:.2},{:.2}) sensed4({:.1},{:.1}) true4({:.1},{:.1},{:.1}) tors {:.3}",
+                        q.x.to_degrees(), q.y.to_degrees(), q.z.to_degrees(),
+                        x4.x, x4.y, x4.z, sensed.x, sensed.y, t4.x, t4.y, t4.z, d.torsion_rad
+                    )
+                })
+                .collect();
+            println!("          in {{4}}: {}", f4.join(" | "));
+            let est: Vec<String> = LegId::ALL
+                .iter()
+                .map(|l| {
+                    let e = s.legs[l.index()]
+                        .contact_force_world_n
+                        .unwrap_or([f64::NAN; 3]);
+                    let t = truth.legs[l.index()]
+                        .contact
+                        .as_ref()
+                        .map_or([0.0; 3], |c| c.force_n);
+                    format!(
+                        "{l} est({:.1},{:.1},{:.1}) true({:.1},{:.1},{:.1})",
+                        e[0], e[1], e[2], t[0], t[1], t[2]
+                    )
+                })
+                .collect();
+            println!("          whole force: {}", est.join(" | "));
             let com = truth.centre_of_mass_m;
             let ch = truth.chassis.position_m;
             println!(
@@ -258,6 +338,19 @@ fn main() {
     }
     println!("failure: {:?}", planner.failure());
     let m = whole.metrics();
+    for ((leg, phase), mut v) in devs {
+        v.sort_by(f64::total_cmp);
+        let q = |p: f64| v[((v.len() - 1) as f64 * p) as usize];
+        println!(
+            "load deviation leg{} {phase}: {} ticks, p50 {:.3} p90 {:.3} p99 {:.3} max {:.3}",
+            leg + 1,
+            v.len(),
+            q(0.5),
+            q(0.9),
+            q(0.99),
+            q(1.0)
+        );
+    }
     println!(
         "whole run: {ticks} ticks, links on the terrain {} ticks ({:.1}%), min MoS {:?}, max imbalance {:?}",
         m.non_wheel_contact_ticks,

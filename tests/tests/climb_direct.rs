@@ -141,6 +141,23 @@ fn all_four_legs_climb_an_unknown_step_of_0_12_m_from_another_distance() {
 }
 
 #[test]
+fn the_three_leg_load_trim_levels_the_support_loads() {
+    // The same 0.12 m climb with the trim on and off (the default, gain 0): without it the
+    // support loads stray further from equal thirds, by the roll couple of the sideways forces
+    // at the feet on the step.
+    let off = Config::default();
+    let mut on = off.clone();
+    on.gait.trim_gain_per_s = 1.0;
+    let trimmed = climb(&on, 0.12, 0.3, 250.0);
+    let untrimmed = climb(&off, 0.12, 0.3, 250.0);
+    assert_climbed(&on, &trimmed, 0.12);
+    assert_climbed(&off, &untrimmed, 0.12);
+    let a = trimmed.report.metrics.max_load_imbalance.unwrap();
+    let b = untrimmed.report.metrics.max_load_imbalance.unwrap();
+    assert!(a < b - 0.03, "trimmed {a:.3}, untrimmed {b:.3}");
+}
+
+#[test]
 fn flat_ground_drives_the_distance_and_reports_no_step() {
     let c = Config::default();
     let run = climb(&c, 0.0, 0.3, 40.0);

@@ -61,6 +61,7 @@ pub(crate) mod sensor_readings {
     pub(crate) const WHEEL_RATE_RAD_S: PerLeg = legs4!("sensor_readings", "wheel_rate_rad_s");
     pub(crate) const SPRING_EXTENSION_M: PerLeg = legs4!("sensor_readings", "spring_extension_m");
     pub(crate) const SPRING_TORSION_RAD: PerLeg = legs4!("sensor_readings", "spring_torsion_rad");
+    pub(crate) const JOINT_GOALS_RAD: PerLeg = legs4!("sensor_readings", "joint_goals_rad");
     pub(crate) const IMU_ROLL_RAD: &str = "sensor_readings.imu.roll_rad";
     pub(crate) const IMU_PITCH_RAD: &str = "sensor_readings.imu.pitch_rad";
     pub(crate) const IMU_ROLL_RATE_RAD_S: &str = "sensor_readings.imu.roll_rate_rad_s";
@@ -96,6 +97,8 @@ pub(crate) mod sensing_state {
     use super::PerLeg;
     pub(crate) const FORCE_SENSOR_N: PerLeg = legs4!("sensing_state", "force_sensor_n");
     pub(crate) const FORCE_WORLD_N: PerLeg = legs4!("sensing_state", "force_world_n");
+    pub(crate) const CONTACT_FORCE_WORLD_N: PerLeg =
+        legs4!("sensing_state", "contact_force_world_n");
     pub(crate) const ANKLE_PLATFORM_M: PerLeg = legs4!("sensing_state", "ankle_platform_m");
     pub(crate) const ANKLE_WORLD_M: PerLeg = legs4!("sensing_state", "ankle_world_m");
     pub(crate) const CONTACT: PerLeg = legs4!("sensing_state", "contact");
@@ -128,6 +131,8 @@ pub(crate) mod leg_commands {
     pub(crate) const CHASSIS_SHIFT_MAX_SPEED_M_S: PerLeg =
         legs4!("leg_commands", "chassis_shift.max_speed_m_s");
     pub(crate) const DRIVE_WHEEL_RAD_S: PerLeg = legs4!("leg_commands", "drive.wheel_rad_s");
+    pub(crate) const CHASSIS_VELOCITY_VELOCITY_WORLD_M_S: PerLeg =
+        legs4!("leg_commands", "chassis_velocity.velocity_world_m_s");
     pub(crate) const SOURCE_SEQ: &str = "leg_commands.source_seq";
 }
 

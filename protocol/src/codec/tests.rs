@@ -32,15 +32,15 @@ fn every_f64_field_refuses_nan_and_infinities_naming_the_field() {
 
 #[test]
 fn f64_count_per_kind() {
-    // 4 legs × 10 + IMU 4.
+    // 4 legs × 13 + IMU 4.
     let (_, trace) = decode_traced(&encode(&examples::sensor_readings().into()));
-    assert_eq!(trace.len(), 44);
+    assert_eq!(trace.len(), 56);
     // Chassis 7 + 3 + 3, 4 legs × 5 links × 7, two contacts × 6, centre of mass 3.
     let (_, trace) = decode_traced(&encode(&examples::ground_truth().into()));
     assert_eq!(trace.len(), 13 + 140 + 12 + 3);
-    // 4 legs × 13 + CoP 2 + roll, pitch.
+    // 4 legs × 13, 3 whole contact forces × 3, CoP 2, roll, pitch.
     let (_, trace) = decode_traced(&encode(&examples::sensing_state().into()));
-    assert_eq!(trace.len(), 56);
+    assert_eq!(trace.len(), 65);
 }
 
 #[test]
@@ -48,9 +48,10 @@ fn trace_names_distinguish_legs() {
     let (_, trace) = decode_traced(&encode(&examples::sensor_readings().into()));
     let names: Vec<&str> = trace.iter().map(|&(_, f)| f).collect();
     assert_eq!(names[0], "sensor_readings.legs[0].joint_angles_rad");
-    assert_eq!(names[10], "sensor_readings.legs[1].joint_angles_rad");
-    assert_eq!(names[39], "sensor_readings.legs[3].spring_torsion_rad");
-    assert_eq!(names[43], "sensor_readings.imu.pitch_rate_rad_s");
+    assert_eq!(names[13], "sensor_readings.legs[1].joint_angles_rad");
+    assert_eq!(names[48], "sensor_readings.legs[3].spring_torsion_rad");
+    assert_eq!(names[51], "sensor_readings.legs[3].joint_goals_rad");
+    assert_eq!(names[55], "sensor_readings.imu.pitch_rate_rad_s");
     let (_, trace) = decode_traced(&encode(&examples::ground_truth().into()));
     assert!(trace
         .iter()
@@ -78,7 +79,7 @@ fn length_field_counts_bytes_after_prefix() {
 
 #[test]
 fn sensor_readings_size_is_fixed() {
-    // prefix 12 + robot (1 + 7) + seq 8 + time 8 + 4 legs × 80 + IMU 32 + drives_holding 1.
+    // prefix 12 + robot (1 + 7) + seq 8 + time 8 + 4 legs × 104 + IMU 32 + drives_holding 1.
     let bytes = encode(&examples::sensor_readings().into());
-    assert_eq!(bytes.len(), 12 + 8 + 16 + 320 + 32 + 1);
+    assert_eq!(bytes.len(), 12 + 8 + 16 + 416 + 32 + 1);
 }

@@ -43,6 +43,7 @@ pub fn sensor_readings() -> SensorReadings {
             wheel_rate_rad_s: 7.5,
             spring_extension_m: -0.00171 - 0.0001 * k,
             spring_torsion_rad: 0.0025 * (k - 1.5),
+            joint_goals_rad: [0.002 * k, s * 0.875, -s * 0.8750000000000001],
         }
     };
     SensorReadings {
@@ -117,6 +118,7 @@ pub fn sensing_state() -> SensingState {
         LegSensing {
             force_sensor_n: [fz, 0.0, fx],
             force_world_n: [fx, 0.125 * k, fz],
+            contact_force_world_n: (i != 3).then_some([fx, -0.25 * k, fz + 9.625]),
             ankle_platform_m: [0.15576, -0.155 + 0.1 * k, -0.27535],
             ankle_world_m: [0.155, -0.155 + 0.1 * k, -0.276],
             contact: i != 0,
@@ -207,6 +209,9 @@ pub fn variant_examples() -> Vec<Message> {
     out.push(lc.clone().into());
     lc.header.seq = 1001;
     lc.legs[0] = LegCommand::Coast;
+    lc.legs[1] = LegCommand::ChassisVelocity {
+        velocity_world_m_s: [0.0, -0.0075, 0.0],
+    };
     out.push(lc.into());
     let mut jt = joint_targets();
     jt.legs[0].wheel = WheelCommand::Free;

@@ -20,8 +20,8 @@ use nalgebra::{Point2, Point3, Vector2, Vector3};
 
 use hwlv_protocol as proto;
 use hwlv_protocol::Phase;
-use hwlv_sim::kinematics::JointAngles;
-use hwlv_sim::{Config, LegId, RobotModel, SupportPolygon};
+use hwlv_sim::kinematics::{world_from_platform, JointAngles};
+use hwlv_sim::{centre_of_pressure, Config, LegId, RobotModel, SupportPolygon};
 
 use super::support::{plan_support_with, SupportPlan};
 
@@ -133,6 +133,17 @@ pub struct GaitPlanner {
     /// Whether it has stepped on any state (the first state's sim time is no gap).
     #[serde(default)]
     stepped: bool,
+    /// The chassis trim made on three legs so far to level the loads, m in (x, y) of {W};
+    /// undone with the chassis shift.
+    #[serde(default)]
+    trim_m: Vector2<f64>,
+    /// The measured centre of pressure's offset from the support triangle's centroid, low-pass
+    /// filtered, m.
+    #[serde(default)]
+    trim_error_m: Vector2<f64>,
+    /// Whether the trim moved the chassis on the last step.
+    #[serde(default)]
+    trim_moving: bool,
     /// Services the planner depends on that are gone (their liveliness tokens withdrawn), as
     /// its shell last told it ([`GaitPlanner::set_lost`]).
     #[serde(skip)]
@@ -152,6 +163,16 @@ pub struct MotionKey {
     climbed: [bool; 4],
     targets: [Option<Point3<f64>>; 4],
     suspended: Option<Phase>,
+}
+
+/// The weight of a new sample in a first-order low-pass filter of time constant `tau_s` sampled
+/// every `dt_s` (1: no filter).
+fn low_pass_alpha(dt_s: f64, tau_s: f64) -> f64 {
+    if tau_s > 0.0 {
+        (dt_s / tau_s).min(1.0)
+    } else {
+        1.0
+    }
 }
 
 fn default_model() -> RobotModel {
@@ -238,6 +259,9 @@ impl GaitPlanner {
             paused_s: 0.0,
             last_sim_s: 0.0,
             stepped: false,
+            trim_m: Vector2::zeros(),
+            trim_error_m: Vector2::zeros(),
+            trim_moving: false,
             lost: Vec::new(),
             restored: false,
         })
@@ -568,6 +592,144 @@ impl GaitPlanner {
     }
 
     fn commands(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
+        let cmds = self.phase_commands(s);
+        self.trim_loads(s, cmds)
+    }
+
+    /// On three legs, once the chassis stands where the plan put it (the shift made, climbing,
+    /// over the edge, lowering), the support legs that hold move the chassis over their locked
+    /// wheels until the measured centre of pressure of their three loads (eq. 9, from the whole
+    /// contact-force estimates) is at the centroid of the triangle, where each carries a third.
+    /// The plan placed the centre of gravity there, but the sideways forces the feet carry at
+    /// different heights (a leg on the step) add a roll couple that moves the loads off it.
+    fn trim_loads(
+        &mut self,
+        s: &proto::SensingState,
+        mut cmds: [proto::LegCommand; 4],
+    ) -> [proto::LegCommand; 4] {
+        self.trim_moving = false;
+        let Some(free) = self.lifted else {
+            return cmds;
+        };
+        let placed = match self.phase {
+            Phase::Climbing | Phase::EndOfStep | Phase::Touchdown => true,
+            // The shift made: the free leg moves to its plane, the loads settle.
+            Phase::ShiftingChassis => self.stage == 3,
+            _ => false,
+        };
+        if !placed || s.legs[free.index()].contact {
+            return cmds;
+        }
+        let support: Vec<LegId> = LegId::ALL.into_iter().filter(|l| *l != free).collect();
+        let holding = support.iter().all(|l| {
+            s.legs[l.index()].contact
+                && matches!(
+                    cmds[l.index()],
+                    proto::LegCommand::Brake | proto::LegCommand::Hold
+                )
+        });
+        let Some(loads) = support
+            .iter()
+            .map(|l| {
+                s.legs[l.index()]
+                    .contact_force_world_n
+                    .map(|f| f[2].max(0.0))
+            })
+            .collect::<Option<Vec<f64>>>()
+        else {
+            return cmds;
+        };
+        if !holding {
+            return cmds;
+        }
+        let points: Vec<Point2<f64>> = support
+            .iter()
+            .map(|l| {
+                let a = s.legs[l.index()].ankle_world_m;
+                Point2::new(a[0], a[1])
+            })
+            .collect();
+        let Ok(cop) = centre_of_pressure(&points, &loads) else {
+            return cmds;
+        };
+        let centroid = points.iter().map(|p| p.coords).sum::<Vector2<f64>>() / 3.0;
+        let g = &self.config.gait;
+        let dt = self.config.sim.time_step_s;
+        let alpha = low_pass_alpha(dt, g.trim_filter_s);
+        self.trim_error_m += (cop.coords - centroid - self.trim_error_m) * alpha;
+        // Per axis: against the offset, outside the deadband, within the speed and the total
+        // trim, and only where every support leg keeps its reach and abduction margin.
+        let limits = [g.trim_max_x_m, g.trim_max_m];
+        let mut v = Vector2::zeros();
+        for axis in 0..2 {
+            let e = self.trim_error_m[axis];
+            if e.abs() <= g.trim_deadband_m {
+                continue;
+            }
+            let want = (-g.trim_gain_per_s * e).clamp(-g.trim_speed_m_s, g.trim_speed_m_s);
+            let next = (self.trim_m[axis] + want * dt).clamp(-limits[axis], limits[axis]);
+            let mut dir = Vector2::zeros();
+            dir[axis] = next - self.trim_m[axis];
+            if dir[axis] != 0.0 && self.trim_keeps_legs(s, &support, &dir) {
+                v[axis] = dir[axis] / dt;
+            }
+        }
+        if v == Vector2::zeros() {
+            return cmds;
+        }
+        self.trim_m += v * dt;
+        self.trim_moving = true;
+        for l in support {
+            cmds[l.index()] = proto::LegCommand::ChassisVelocity {
+                velocity_world_m_s: [v.x, v.y, 0.0],
+            };
+        }
+        cmds
+    }
+
+    /// Whether moving the chassis along `dir` (for another `trim_lookahead_m`) keeps every
+    /// support leg in reach and its abduction `trim_abduction_margin_deg` inside its joint
+    /// limits, or at least no nearer to them: a leg pressed to its end stop no longer follows,
+    /// and its load can no longer be measured. While a support leg stands below the step, the
+    /// chassis does not move towards it (+x): it would lean that leg's links onto the edge.
+    fn trim_keeps_legs(
+        &self,
+        s: &proto::SensingState,
+        support: &[LegId],
+        dir: &Vector2<f64>,
+    ) -> bool {
+        let g = &self.config.gait;
+        let ahead = dir.normalize() * g.trim_lookahead_m;
+        let p_from_w = world_from_platform(s.roll_rad, s.pitch_rad).inverse();
+        let d = p_from_w * Vector3::new(ahead.x, ahead.y, 0.0);
+        let margin = g.trim_abduction_margin_deg.to_radians();
+        // Towards the step the chassis leans a leg still below it onto the edge.
+        let clear_of_edge = |l: &LegId| dir.x <= 0.0 || self.climbed[l.index()];
+        support.iter().all(|l| {
+            if !clear_of_edge(l) {
+                return false;
+            }
+            let leg = self.model.leg(*l);
+            let lim = leg.limits[0];
+            // How far inside the margin an abduction angle is (0 outside it).
+            let into = |q: f64| {
+                (lim.min_rad + margin - q)
+                    .max(q - (lim.max_rad - margin))
+                    .max(0.0)
+            };
+            let now = Self::ankle(s, *l);
+            match (leg.inverse(&now, 0.0), leg.inverse(&(now - d), 0.0)) {
+                (Ok(a), Ok(b)) => {
+                    let (a, b) = (into(a.angles[0]), into(b.angles[0]));
+                    b == 0.0 || b < a
+                }
+                (Err(_), Ok(b)) => into(b.angles[0]) == 0.0,
+                _ => false,
+            }
+        })
+    }
+
+    fn phase_commands(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
         let g = self.config.gait.clone();
         match self.phase {
             Phase::Idle => {
@@ -1026,6 +1188,8 @@ impl GaitPlanner {
         }
         let shift = self.remaining_shift();
         self.until = self.now + self.motion_time(shift.norm(), self.config.gait.shift_speed_m_s);
+        self.trim_m = Vector2::zeros();
+        self.trim_error_m = Vector2::zeros();
         self.enter(
             Phase::ShiftingChassis,
             format!("{leg} unloaded: F_z = {fz:.2} N"),
@@ -1068,7 +1232,7 @@ impl GaitPlanner {
             .as_ref()
             .map(|p| p.shift.shift_m)
             .unwrap_or_default();
-        Vector3::new(planned.x, planned.y, 0.0)
+        Vector3::new(planned.x + self.trim_m.x, planned.y + self.trim_m.y, 0.0)
     }
 
     /// Every leg moves its tip down by `dz` with the wheel locked: the chassis rises by `dz`.
@@ -1089,8 +1253,10 @@ impl GaitPlanner {
         // so that it lands where it would stand once the chassis is back.
         let cmds = self.shift_commands(1.0, true);
         if self.stage == 3 {
-            // The free leg moves to its own plane.
-            if self.now < self.until {
+            // The free leg moves to its own plane, and the loads are levelled (for at most
+            // trim_wait_s more) before the climb.
+            let wait = self.config.gait.trim_wait_s;
+            if self.now < self.until || (self.trim_moving && self.now < self.until + wait) {
                 return self.hold_all();
             }
             return self.start_climb();
@@ -1153,11 +1319,7 @@ impl GaitPlanner {
             return self.hold_all();
         };
         let dt = self.config.sim.time_step_s;
-        let alpha = if g.force_filter_s > 0.0 {
-            (dt / g.force_filter_s).min(1.0)
-        } else {
-            1.0
-        };
+        let alpha = low_pass_alpha(dt, g.force_filter_s);
         self.fx_filtered += alpha * (s.legs[leg.index()].force_world_n[0] - self.fx_filtered);
         let fx = self.fx_filtered;
         if fx < -2.0 * g.end_force_n {
@@ -1552,6 +1714,7 @@ impl GaitPlanner {
                     self.climbed[leg.index()] = true;
                     self.relocated_dx = [0.0; 4];
                     self.plan = None;
+                    self.trim_m = Vector2::zeros();
                     self.recentre(s);
                     return self.hold_all();
                 }
