@@ -16,10 +16,6 @@ use hwlv_sim::kinematics::{world_from_platform, JointAngles};
 use hwlv_sim::sensor::world_from_sensor;
 use hwlv_sim::{centre_of_pressure, Config, LegId, RobotModel, SpringDeflection};
 
-/// How close to an end stop of θ1 the abduction servo's torque no longer tells the load, rad
-/// (1°).
-const END_STOP_RAD: f64 = 0.017_453_292_519_943_295;
-
 /// The sensing core.
 #[derive(Clone, Debug)]
 pub struct Sensing {
@@ -32,6 +28,8 @@ pub struct Sensing {
     /// The abduction servo's law (stiffness, torque limit): its torque from goal and encoder.
     abduction_kp: f64,
     abduction_max_nm: f64,
+    /// Within this of a θ1 end stop the whole contact force is unknown, rad.
+    end_stop_rad: f64,
     /// How long each leg's F_x has been below −threshold, s.
     below_s: [f64; 4],
     last_time_ns: Option<u64>,
@@ -49,6 +47,7 @@ impl Sensing {
             hanging_n,
             abduction_kp: config.servo.abduction_kp_nm_per_rad,
             abduction_max_nm: config.servo.hip_max_torque_nm,
+            end_stop_rad: config.detection.end_stop_margin_deg.to_radians(),
             below_s: [0.0; 4],
             last_time_ns: None,
         }
@@ -98,8 +97,8 @@ impl Sensing {
             let abduction_nm = (self.abduction_kp * (l.joint_goals_rad[0] - q[0]))
                 .clamp(-self.abduction_max_nm, self.abduction_max_nm);
             // At its end stop the stop, not the servo, carries the abduction moment.
-            let free = g.limits[0].min_rad + END_STOP_RAD < q[0]
-                && q[0] < g.limits[0].max_rad - END_STOP_RAD;
+            let free = g.limits[0].min_rad + self.end_stop_rad < q[0]
+                && q[0] < g.limits[0].max_rad - self.end_stop_rad;
             let whole = free
                 .then(|| {
                     self.model.contact_force_platform(

@@ -233,6 +233,7 @@ pub struct DetectionConfig {
     pub force_x_threshold_n: f64,
     pub hold_s: f64,
     pub contact_force_n: f64,
+    pub end_stop_margin_deg: f64,
 }
 
 /// `[gait]`: the gait sequence of section V.
@@ -740,6 +741,10 @@ impl Validator<'_> {
         )?;
         self.non_negative("detection.hold_s", c.detection.hold_s)?;
         self.positive("detection.contact_force_n", c.detection.contact_force_n)?;
+        self.non_negative(
+            "detection.end_stop_margin_deg",
+            c.detection.end_stop_margin_deg,
+        )?;
         self.positive("control.tip_gain_per_s", c.control.tip_gain_per_s)?;
         self.positive("control.max_tip_speed_m_s", c.control.max_tip_speed_m_s)?;
         self.non_negative("control.jacobian_damping_m", c.control.jacobian_damping_m)?;
