@@ -628,6 +628,9 @@ impl GaitPlanner {
                     proto::LegCommand::Brake | proto::LegCommand::Hold
                 )
         });
+        if !holding {
+            return cmds;
+        }
         let Some(loads) = support
             .iter()
             .map(|l| {
@@ -639,9 +642,6 @@ impl GaitPlanner {
         else {
             return cmds;
         };
-        if !holding {
-            return cmds;
-        }
         let points: Vec<Point2<f64>> = support
             .iter()
             .map(|l| {
