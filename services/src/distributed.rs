@@ -736,12 +736,20 @@ fn loop_broken(alive: &Alive) -> bool {
 impl LockstepWait<'_> {
     /// Waits for the joint targets computed from the readings of sim time `source_ns`, the
     /// newest readings sent being of `newest_ns`. Every `barrier_after` without them it sends a
-    /// [`proto::Barrier`] of `newest_ns` round the loop; when one is back, every answer to
+    /// [`proto::Barrier`] of `source_ns` round the loop; when one is back, every answer to
     /// readings up to its time has come or never will, so a lost one (a reading, a state or the
     /// targets lost on the way) is known lost in one round trip, not after the bound. Past
     /// `max_wait` (a service gone) or once it is known lost, the last targets stay and the
     /// tick counts as missed. Which ticks are missed depends only on which messages were lost.
     /// Returns whether the targets came.
+    ///
+    /// The barrier is of the readings waited for, not of the newest: when it is sent depends on
+    /// the machine's load (a slow answer draws one too), and it passes the messages the fault
+    /// layer holds back. Of the newest readings, it would settle their state at leg control
+    /// before the planner's delayed commands for it were due, and their answer at the plant
+    /// before it was read; both would then turn on timing. Of the readings waited for, it comes
+    /// by the planner after the planner has stepped the newest state, with every command due by
+    /// then ahead of it, so it settles only what no later tick can change.
     async fn targets(
         &mut self,
         source_ns: u64,
@@ -759,7 +767,7 @@ impl LockstepWait<'_> {
                 break;
             }
             if now >= barrier_at {
-                let header = proto::Header::new(self.robot.clone(), *self.barriers, newest_ns);
+                let header = proto::Header::new(self.robot.clone(), *self.barriers, source_ns);
                 put(
                     self.sensors_out,
                     &proto::Message::Barrier(proto::Barrier { header }),
