@@ -4,6 +4,7 @@
 //! support-load deviation of each lifted leg's judged phases (median, p90, p99, max).
 //!
 //! `cargo run --release -p hwlv-tests --example climb_trace -- HEIGHT [SECONDS] [STEP_X]`
+//! (`HWLV_STEP_AHEAD=D`: the step D before the front wheels instead, as `hwlv climb` places it)
 #![allow(clippy::unwrap_used)]
 
 use hwlv_services::distributed::TargetDelay;
@@ -33,11 +34,12 @@ fn main() {
         Some(f) => Config::from_file(std::path::Path::new(&f)).unwrap(),
         None => Config::default(),
     };
-    let mut plant = Plant::new(
-        &cfg,
-        &Terrain::with_step(cfg.terrain.ground_size_m, step_x, height, 2.0),
-    )
-    .unwrap();
+    // HWLV_STEP_AHEAD=D places the step as the climb command does (D before the front wheels).
+    let terrain = match std::env::var("HWLV_STEP_AHEAD") {
+        Ok(d) => Terrain::step_ahead(&cfg, height, d.parse().unwrap()),
+        Err(_) => Terrain::with_step(cfg.terrain.ground_size_m, step_x, height, 2.0),
+    };
+    let mut plant = Plant::new(&cfg, &terrain).unwrap();
     let mut sensing = Sensing::new(&cfg);
     let mut planner = GaitPlanner::new(&cfg).unwrap();
     let mut control = LegControl::new(&cfg);
@@ -77,11 +79,12 @@ fn main() {
                     | hwlv_protocol::Phase::EndOfStep
                     | hwlv_protocol::Phase::Touchdown
             );
-            let sup: Vec<f64> = LegId::ALL
+            let contacts: Vec<&hwlv_protocol::Contact> = LegId::ALL
                 .iter()
                 .filter(|l| **l != free)
-                .filter_map(|l| truth.legs[l.index()].contact.as_ref().map(|c| c.force_n[2]))
+                .filter_map(|l| truth.legs[l.index()].contact.as_ref())
                 .collect();
+            let sup: Vec<f64> = contacts.iter().map(|c| c.force_n[2]).collect();
             if judged && truth.legs[free.index()].contact.is_none() && sup.len() == 3 {
                 let share = plant.model().total_weight_n() / 3.0;
                 let dev = sup
@@ -91,6 +94,25 @@ fn main() {
                 devs.entry((free.index(), format!("{:?}", status.phase)))
                     .or_default()
                     .push(dev);
+                // The loads the centre of mass alone would give (statics without horizontal
+                // forces at the contacts): what placing the CoG can reach.
+                let pts: Vec<[f64; 3]> = contacts.iter().map(|c| c.point_m).collect();
+                let com = truth.centre_of_mass_m;
+                let a = nalgebra::Matrix3::from_fn(|r, k| match r {
+                    0 => 1.0,
+                    1 => pts[k][0] - com[0],
+                    _ => pts[k][1] - com[1],
+                });
+                let total: f64 = sup.iter().sum();
+                if let Some(f) = a.lu().solve(&nalgebra::Vector3::new(total, 0.0, 0.0)) {
+                    let dev = f
+                        .iter()
+                        .map(|f| (f - share).abs() / share)
+                        .fold(0.0, f64::max);
+                    devs.entry((free.index(), format!("{:?} CoG-only", status.phase)))
+                        .or_default()
+                        .push(dev);
+                }
             }
         }
         whole.observe(status.phase, status.lifted_leg, &truth);

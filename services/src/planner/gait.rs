@@ -144,6 +144,13 @@ pub struct GaitPlanner {
     /// Whether the trim moved the chassis on the last step.
     #[serde(default)]
     trim_moving: bool,
+    /// Each support leg's sideways contact force less the mean of the three, low-pass
+    /// filtered, N (the sideways relief, [`GaitPlanner::trim_loads`]).
+    #[serde(default)]
+    relief_force_n: [f64; 4],
+    /// How far the relief has moved each support leg's tip sideways on these three legs, m.
+    #[serde(default)]
+    relief_m: [f64; 4],
     /// Services the planner depends on that are gone (their liveliness tokens withdrawn), as
     /// its shell last told it ([`GaitPlanner::set_lost`]).
     #[serde(skip)]
@@ -262,6 +269,8 @@ impl GaitPlanner {
             trim_m: Vector2::zeros(),
             trim_error_m: Vector2::zeros(),
             trim_moving: false,
+            relief_force_n: [0.0; 4],
+            relief_m: [0.0; 4],
             lost: Vec::new(),
             restored: false,
         })
@@ -602,10 +611,16 @@ impl GaitPlanner {
     /// contact-force estimates) is at the centroid of the triangle, where each carries a third.
     /// The plan placed the centre of gravity there, but the sideways forces the feet carry at
     /// different heights (a leg on the step) add a roll couple that moves the loads off it.
+    ///
+    /// Those forces are relieved too: each support leg's tip moves sideways over its locked
+    /// wheel in the direction of the sideways force on it less the mean of the three (at
+    /// `gait.relief_gain_m_per_n_s`). Three position-held legs on friction squeeze their feet
+    /// against each other (the internal force the contacts can carry); eased, the feet carry
+    /// the weight alone, the couple goes, and the loads follow the centre of gravity (eq. 9).
     fn trim_loads(
         &mut self,
         s: &proto::SensingState,
-        mut cmds: [proto::LegCommand; 4],
+        cmds: [proto::LegCommand; 4],
     ) -> [proto::LegCommand; 4] {
         self.trim_moving = false;
         let Some(free) = self.lifted else {
@@ -631,17 +646,15 @@ impl GaitPlanner {
         if !holding {
             return cmds;
         }
-        let Some(loads) = support
+        let forces: Vec<Option<[f64; 3]>> = support
             .iter()
-            .map(|l| {
-                s.legs[l.index()]
-                    .contact_force_world_n
-                    .map(|f| f[2].max(0.0))
-            })
-            .collect::<Option<Vec<f64>>>()
-        else {
-            return cmds;
+            .map(|l| s.legs[l.index()].contact_force_world_n)
+            .collect();
+        let relief = self.sideways_relief(s, &support, &forces);
+        let Some(forces) = forces.into_iter().collect::<Option<Vec<[f64; 3]>>>() else {
+            return self.relieve(cmds, &support, &Vector2::zeros(), &relief);
         };
+        let loads: Vec<f64> = forces.iter().map(|f| f[2].max(0.0)).collect();
         let points: Vec<Point2<f64>> = support
             .iter()
             .map(|l| {
@@ -650,7 +663,7 @@ impl GaitPlanner {
             })
             .collect();
         let Ok(cop) = centre_of_pressure(&points, &loads) else {
-            return cmds;
+            return self.relieve(cmds, &support, &Vector2::zeros(), &relief);
         };
         let centroid = points.iter().map(|p| p.coords).sum::<Vector2<f64>>() / 3.0;
         let g = &self.config.gait;
@@ -663,7 +676,7 @@ impl GaitPlanner {
         let mut v = Vector2::zeros();
         for axis in 0..2 {
             let e = self.trim_error_m[axis];
-            if e.abs() <= g.trim_deadband_m {
+            if e.abs() <= g.trim_deadband_m || g.trim_gain_per_s == 0.0 {
                 continue;
             }
             let want = (-g.trim_gain_per_s * e).clamp(-g.trim_speed_m_s, g.trim_speed_m_s);
@@ -674,17 +687,91 @@ impl GaitPlanner {
                 v[axis] = dir[axis] / dt;
             }
         }
-        if v == Vector2::zeros() {
+        self.relieve(cmds, &support, &v, &relief)
+    }
+
+    /// The support legs' commands of [`GaitPlanner::trim_loads`]: each moves the chassis by
+    /// the trim `v` over its locked wheel and its tip sideways by its `relief`; `cmds` as
+    /// they are when neither moves.
+    fn relieve(
+        &mut self,
+        mut cmds: [proto::LegCommand; 4],
+        support: &[LegId],
+        v: &Vector2<f64>,
+        relief: &[f64; 4],
+    ) -> [proto::LegCommand; 4] {
+        if *v == Vector2::zeros() && relief.iter().all(|r| *r == 0.0) {
             return cmds;
         }
+        let dt = self.config.sim.time_step_s;
         self.trim_m += v * dt;
         self.trim_moving = true;
         for l in support {
-            cmds[l.index()] = proto::LegCommand::ChassisVelocity {
-                velocity_world_m_s: [v.x, v.y, 0.0],
+            let i = l.index();
+            self.relief_m[i] += relief[i] * dt;
+            // The chassis moves by v over the wheel; the tip, by −v (and the relief).
+            cmds[i] = proto::LegCommand::ChassisVelocity {
+                velocity_world_m_s: [v.x, v.y - relief[i], 0.0],
             };
         }
         cmds
+    }
+
+    /// The sideways relief of [`GaitPlanner::trim_loads`]: each support leg's tip velocity
+    /// along y of {W}, m/s (0 for the free leg), from the whole contact forces `forces` (of
+    /// `support`, in order): along the force less the mean of the three, outside the deadband,
+    /// within the speed and the total, and only where the leg keeps its abduction margin. A
+    /// leg at its abduction end stop has no estimate: the three sideways forces sum to zero
+    /// (the chassis stands still), so its force is the others' opposite, and it stays where it
+    /// is; with two unknown, nothing moves.
+    fn sideways_relief(
+        &mut self,
+        s: &proto::SensingState,
+        support: &[LegId],
+        forces: &[Option<[f64; 3]>],
+    ) -> [f64; 4] {
+        let g = &self.config.gait;
+        let mut relief = [0.0; 4];
+        if g.relief_gain_m_per_n_s == 0.0 {
+            return relief;
+        }
+        let dt = self.config.sim.time_step_s;
+        let alpha = low_pass_alpha(dt, g.relief_filter_s);
+        let known: Vec<f64> = forces.iter().flatten().map(|f| f[1]).collect();
+        let (fy, mean): (Vec<f64>, f64) = match forces.len() - known.len() {
+            0 => (
+                known.clone(),
+                known.iter().sum::<f64>() / known.len() as f64,
+            ),
+            1 => {
+                let rest = -known.iter().sum::<f64>();
+                (
+                    forces.iter().map(|f| f.map_or(rest, |f| f[1])).collect(),
+                    0.0,
+                )
+            }
+            _ => return relief,
+        };
+        for ((l, f), fy) in support.iter().zip(forces).zip(fy) {
+            let i = l.index();
+            self.relief_force_n[i] += (fy - mean - self.relief_force_n[i]) * alpha;
+            if f.is_none() {
+                continue;
+            }
+            let e = self.relief_force_n[i];
+            if e.abs() <= g.relief_deadband_n {
+                continue;
+            }
+            let want = (g.relief_gain_m_per_n_s * e).clamp(-g.relief_speed_m_s, g.relief_speed_m_s);
+            let next = (self.relief_m[i] + want * dt).clamp(-g.relief_max_m, g.relief_max_m);
+            let step = next - self.relief_m[i];
+            // As a chassis motion (the tip moves against it).
+            let dir = Vector2::new(0.0, -step);
+            if step != 0.0 && self.trim_keeps_legs(s, std::slice::from_ref(l), &dir) {
+                relief[i] = step / dt;
+            }
+        }
+        relief
     }
 
     /// Whether moving the chassis along `dir` (for another `trim_lookahead_m`) keeps every
@@ -1190,6 +1277,8 @@ impl GaitPlanner {
         self.until = self.now + self.motion_time(shift.norm(), self.config.gait.shift_speed_m_s);
         self.trim_m = Vector2::zeros();
         self.trim_error_m = Vector2::zeros();
+        self.relief_force_n = [0.0; 4];
+        self.relief_m = [0.0; 4];
         self.enter(
             Phase::ShiftingChassis,
             format!("{leg} unloaded: F_z = {fz:.2} N"),
@@ -1715,6 +1804,7 @@ impl GaitPlanner {
                     self.relocated_dx = [0.0; 4];
                     self.plan = None;
                     self.trim_m = Vector2::zeros();
+                    self.relief_m = [0.0; 4];
                     self.recentre(s);
                     return self.hold_all();
                 }
@@ -1762,10 +1852,10 @@ impl GaitPlanner {
     /// manoeuvres drift it). Once all four stand on the step the chassis rises with them.
     /// After the reload, the stance is re-centred under the chassis: each climbed leg stands
     /// where it landed, ahead of its nominal place. The legs roll to a common offset from their
-    /// nominal x (a leg on the step keeps edge_margin_m of tread behind it, a wheel that pressed
-    /// the face does not roll forward, one below the step that has not met it stops
-    /// `gait.face_gap_m` short of it), then the chassis shifts by the mean offset in x and y with
-    /// the wheels locked.
+    /// nominal x (a leg on the step keeps edge_margin_m of tread behind it, and rolls forward to
+    /// it if it landed nearer the edge; a wheel that pressed the face does not roll forward; one
+    /// below the step that has not met it stops `gait.face_gap_m` short of it), then the
+    /// chassis shifts by the mean offset in x and y with the wheels locked.
     fn recentre(&mut self, s: &proto::SensingState) {
         let nominal = self.model.nominal_ankles();
         let off: [Vector3<f64>; 4] =
@@ -1798,7 +1888,10 @@ impl GaitPlanner {
             let mut dx = common - off[i].x;
             if let Some((t, travel)) = self.tread_m[i] {
                 let tread = t + s.legs[i].wheel_travel_m - travel;
-                dx = dx.max((margin - tread).min(0.0));
+                // Rolled forward to it when it landed nearer the edge than that: the posture
+                // that follows raises the chassis and pushes the wheels, and a wheel a few
+                // centimetres past the edge was pushed back off it.
+                dx = dx.max(margin - tread);
             }
             if let Some(f) = forward[i] {
                 dx = dx.min(f);
@@ -2013,6 +2106,8 @@ impl GaitPlanner {
 
     /// Posture after a climb: the legs to their nominal depths, then the loads evened out (a
     /// four-wheel stance is statically indeterminate: a leg a few mm long carries more).
+    /// (Evening them out before the chassis re-centres too was tried: at 0.16 m the robot then
+    /// tipped over in this phase, or lost its margin at 0.10-0.16 m.)
     fn posture_adjust(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
         let g = self.config.gait.clone();
         if self.stage == 0 {
@@ -2040,28 +2135,12 @@ impl GaitPlanner {
             self.released_s = 0.0;
         }
         if self.stage == 3 {
-            let loads: [f64; 4] = std::array::from_fn(|i| self.load_n(s, LegId::ALL[i]));
-            let mean = loads.iter().sum::<f64>() / 4.0;
-            let worst = loads.iter().map(|f| (f - mean).abs()).fold(0.0, f64::max);
-            let dt = self.config.sim.time_step_s;
-            self.released_s = if worst <= g.level_tolerance * mean {
-                self.released_s + dt
-            } else {
-                0.0
-            };
-            if self.released_s < g.settle_s && self.now < self.until {
-                // A leg carrying more than its share draws its tip up, one carrying less
-                // pushes down; the sum of the motions is zero, so the height stays.
-                return std::array::from_fn(|i| {
-                    let vz = (g.level_gain_m_s_per_n * (loads[i] - mean))
-                        .clamp(-g.level_speed_m_s, g.level_speed_m_s);
-                    proto::LegCommand::TipVelocity {
-                        velocity_world_m_s: [0.0, 0.0, vz],
-                    }
-                });
+            if let Some(cmds) = self.level_loads(s) {
+                return cmds;
             }
             self.targets = [None; 4];
             self.stage = 4;
+            let loads: [f64; 4] = std::array::from_fn(|i| self.load_n(s, LegId::ALL[i]));
             self.push_event(format!(
                 "loads {:.1} {:.1} {:.1} {:.1} N",
                 loads[0], loads[1], loads[2], loads[3]
@@ -2069,6 +2148,35 @@ impl GaitPlanner {
         }
         self.drive_on();
         std::array::from_fn(|_| proto::LegCommand::Brake)
+    }
+
+    /// One step of evening out the four loads (`self.until` bounds it, `self.released_s`
+    /// counts the time within the tolerance): the tips' commands, or `None` once every load
+    /// has stayed within `gait.level_tolerance` of the mean for `gait.settle_s` or the time is
+    /// up.
+    fn level_loads(&mut self, s: &proto::SensingState) -> Option<[proto::LegCommand; 4]> {
+        let g = &self.config.gait;
+        let loads: [f64; 4] = std::array::from_fn(|i| self.load_n(s, LegId::ALL[i]));
+        let mean = loads.iter().sum::<f64>() / 4.0;
+        let worst = loads.iter().map(|f| (f - mean).abs()).fold(0.0, f64::max);
+        let dt = self.config.sim.time_step_s;
+        self.released_s = if worst <= g.level_tolerance * mean {
+            self.released_s + dt
+        } else {
+            0.0
+        };
+        if self.released_s >= g.settle_s || self.now >= self.until {
+            return None;
+        }
+        // A leg carrying more than its share draws its tip up, one carrying less pushes down;
+        // the sum of the motions is zero, so the height stays.
+        Some(std::array::from_fn(|i| {
+            let vz = (g.level_gain_m_s_per_n * (loads[i] - mean))
+                .clamp(-g.level_speed_m_s, g.level_speed_m_s);
+            proto::LegCommand::TipVelocity {
+                velocity_world_m_s: [0.0, 0.0, vz],
+            }
+        }))
     }
 
     fn drive_on(&mut self) {

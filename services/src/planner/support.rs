@@ -78,6 +78,12 @@ pub fn mass_aware_shift(
             let a = ankles_in_platform[leg.index()] - Vector3::new(shift.x, shift.y, 0.0);
             match model.leg(leg).inverse(&a, knee_margin_rad) {
                 Ok(sol) => q[leg.index()] = sol.angles,
+                // A hair past the knee margin still holds: the leg stretched as far as it goes.
+                Err(e) if within_reach_tolerance(&e) => {
+                    if let Some(sol) = model.leg(leg).inverse_or_nearest(&a, knee_margin_rad) {
+                        q[leg.index()] = sol.angles;
+                    }
+                }
                 Err(e) => {
                     // For the CoG, the leg stretched as far towards the contact as it goes
                     // (keeps the iteration continuous); the plan is refused by the caller.
@@ -308,6 +314,22 @@ fn relocate(ankles: &[Point3<f64>; 4], optimised: &Redistribution) -> [Point3<f6
 
 /// Slack kept inside the shifted reach, metres.
 const REACH_SLACK_M: f64 = 1e-5;
+
+/// How far past its knee margin (reach or fold) a support ankle may end after the shift and
+/// still hold its contact, metres: about a degree of a 20° knee margin. The chase of the
+/// reach in [`plan_support_with`] does not always converge: where the optimised CoP follows a
+/// bounded leg one for one, so does the shift, and every pass leaves the leg as far out as
+/// before (a 0.16 m climb's rear-leg plan ended 0.03 mm beyond after 60 passes, refused).
+const REACH_TOLERANCE_M: f64 = 5e-4;
+
+/// Whether an inverse-kinematics failure is within [`REACH_TOLERANCE_M`] of the knee margin.
+fn within_reach_tolerance(e: &hwlv_sim::IkError) -> bool {
+    match e {
+        hwlv_sim::IkError::BeyondReach { excess_m, .. } => *excess_m <= REACH_TOLERANCE_M,
+        hwlv_sim::IkError::TooClose { deficit_m, .. } => *deficit_m <= REACH_TOLERANCE_M,
+        _ => false,
+    }
+}
 
 /// `bounds` intersected with the x range each support leg reaches once the chassis has moved by
 /// `shift` (expressed in the unshifted {P}, where the contacts are). The bounds only shrink, so
