@@ -87,13 +87,15 @@ fn main() {
             let sup: Vec<f64> = contacts.iter().map(|c| c.force_n[2]).collect();
             if judged && truth.legs[free.index()].contact.is_none() && sup.len() == 3 {
                 let share = plant.model().total_weight_n() / 3.0;
-                let dev = sup
-                    .iter()
-                    .map(|f| (f - share).abs() / share)
-                    .fold(0.0, f64::max);
-                devs.entry((free.index(), format!("{:?}", status.phase)))
-                    .or_default()
-                    .push(dev);
+                // The largest of three loads' deviations from W/3, recorded under `what`.
+                let mut record = |loads: &[f64], what: String| {
+                    let dev = loads
+                        .iter()
+                        .map(|f| (f - share).abs() / share)
+                        .fold(0.0, f64::max);
+                    devs.entry((free.index(), what)).or_default().push(dev);
+                };
+                record(&sup, format!("{:?}", status.phase));
                 // The loads the centre of mass alone would give (statics without horizontal
                 // forces at the contacts): what placing the CoG can reach.
                 let pts: Vec<[f64; 3]> = contacts.iter().map(|c| c.point_m).collect();
@@ -105,13 +107,7 @@ fn main() {
                 });
                 let total: f64 = sup.iter().sum();
                 if let Some(f) = a.lu().solve(&nalgebra::Vector3::new(total, 0.0, 0.0)) {
-                    let dev = f
-                        .iter()
-                        .map(|f| (f - share).abs() / share)
-                        .fold(0.0, f64::max);
-                    devs.entry((free.index(), format!("{:?} CoG-only", status.phase)))
-                        .or_default()
-                        .push(dev);
+                    record(f.as_slice(), format!("{:?} CoG-only", status.phase));
                 }
             }
         }
