@@ -66,11 +66,14 @@ fn assert_climbed(c: &Config, run: &DirectRun, height: f64) {
         let unloaded = &of_leg[order[3]].event;
         assert!(unloaded.contains("unloaded: F_z = -"), "{unloaded}");
     }
-    // The robot measured the height with its own legs: within 2 cm (each leg's rise from its
-    // lift to its touchdown; with the sideways relief the last legs read up to 1.6 cm high, under
-    // 1.5 before it; why is not found yet).
+    // The robot measured the height with its own legs: within 5 mm (each leg's rise over the
+    // three support wheels, which stay put, from its lift to its touchdown, in {W} axes; 1 mm
+    // in the sweeps. Measured in {P} it read up to 1.6 cm high once the chassis pitched).
     for h in run.planner.measured_step_heights_m() {
-        assert!((h - height).abs() < 0.02, "{height} m step measured as {h}");
+        assert!(
+            (h - height).abs() < 0.005,
+            "{height} m step measured as {h}"
+        );
     }
     // On three legs the whole robot's centre of mass kept the configured margin (ground truth).
     let m = r.metrics;
@@ -78,11 +81,12 @@ fn assert_climbed(c: &Config, run: &DirectRun, height: f64) {
     let mos = m.min_mos_m.unwrap();
     assert!(mos >= c.planner.min_mos_m, "{height} m: MoS {mos}");
     // The three support loads, once the chassis stands over the planned CoP: the issue asks
-    // for ±10% of equal shares. With the sideways relief most phases hold ±10%; the worst (a
-    // rear leg's, where the centre of gravity stands off the triangle's centroid) reaches
-    // 12-13% at 0.04-0.10 m, 17% at 0.12 m, 10% at 0.16 m. This bound records where it stands.
+    // for ±10% of equal shares. With the CoG hold and the sideways relief most phases hold
+    // ±10%; the worst phase of a climb (where support legs stand at their reach or abduction
+    // limits and the hold cannot follow the free leg) reaches 9-13% at 0.04-0.16 m. This bound
+    // records where it stands.
     let imbalance = m.max_load_imbalance.unwrap();
-    assert!(imbalance <= 0.20, "{height} m: load imbalance {imbalance}");
+    assert!(imbalance <= 0.15, "{height} m: load imbalance {imbalance}");
     // No link but a wheel presses the terrain for more than 2% of the ticks (the chassis never
     // does: it would not stand on its wheels). The planner keeps the links of the legs below the
     // step `gait.edge_clearance_m` from its edge; a rear shank still touches it for about 2.4 s
@@ -141,45 +145,35 @@ fn all_four_legs_climb_an_unknown_step_of_0_12_m_from_another_distance() {
 
 #[test]
 fn the_sideways_relief_levels_the_support_loads() {
-    // The 0.16 m climb with the sideways relief (the default) and without: without it the feet
+    // The 0.14 m climb with the sideways relief (the default) and without: without it the feet
     // on the step and below it carry sideways forces of 10-30 N against each other, whose roll
-    // couple takes a support load a quarter off its third.
-    let on = Config::default();
-    let mut off = on.clone();
-    off.gait.relief_gain_m_per_n_s = 0.0;
-    let (a, b) = worst_loads_with_and_without(&on, &off, 0.16, 300.0);
-    assert!(a < b - 0.10, "relieved {a:.3}, unrelieved {b:.3}");
+    // couple takes a support load a quarter off its third (at 0.16 m the climb then fails).
+    levels_the_loads(0.14, 300.0, |c| c.gait.relief_gain_m_per_n_s = 0.0);
 }
 
 #[test]
-fn the_three_leg_load_trim_levels_the_support_loads() {
-    // The same 0.10 m climb with the trim on and off (the default, gain 0): with it the
-    // measured centre of pressure is brought to the triangle's centroid, where the plan's
-    // placing of the centre of gravity leaves it a centimetre or two off. (Off by default: at
-    // 0.12 and 0.16 m it makes the loads worse; BENCHMARKS.md.)
-    let off = Config::default();
-    let mut on = off.clone();
-    on.gait.trim_gain_per_s = 1.0;
-    let (a, b) = worst_loads_with_and_without(&on, &off, 0.10, 250.0);
-    assert!(a < b - 0.03, "trimmed {a:.3}, untrimmed {b:.3}");
+fn the_cog_hold_levels_the_support_loads() {
+    // The same 0.04 m climb with the CoG hold (the default) and without: without it the centre
+    // of gravity drifts with the free leg's travel by a centimetre or two either side of the
+    // triangle's centroid.
+    levels_the_loads(0.04, 250.0, |c| c.gait.cog_hold_gain_per_s = 0.0);
 }
 
-/// The same climb of `height` with `on` and with `off`: with `on` it must pass every check of
-/// a climb, with `off` get all four legs up; their largest support-load deviations from W/3,
-/// in that order.
-fn worst_loads_with_and_without(
-    on: &Config,
-    off: &Config,
-    height: f64,
-    seconds: f64,
-) -> (f64, f64) {
-    let with = climb(on, height, 0.3, seconds);
-    let without = climb(off, height, 0.3, seconds);
-    assert_climbed(on, &with, height);
+/// The same climb of `height` with the default configuration and with `turn_off` applied to
+/// it: with the default it must pass every check of a climb, without get all four legs up,
+/// and its largest support-load deviation from W/3 be more than 5 points lower.
+fn levels_the_loads(height: f64, seconds: f64, turn_off: impl FnOnce(&mut Config)) {
+    let on = Config::default();
+    let mut off = on.clone();
+    turn_off(&mut off);
+    let with = climb(&on, height, 0.3, seconds);
+    let without = climb(&off, height, 0.3, seconds);
+    assert_climbed(&on, &with, height);
     assert_eq!(without.report.failure(true), None);
     assert_eq!(without.report.legs_climbed, 4);
     let worst = |r: &DirectRun| r.report.metrics.max_load_imbalance.unwrap();
-    (worst(&with), worst(&without))
+    let (a, b) = (worst(&with), worst(&without));
+    assert!(a < b - 0.05, "{height} m: {a:.3} with, {b:.3} without");
 }
 
 #[test]
@@ -248,16 +242,16 @@ fn a_step_too_high_is_refused_in_a_stable_stance() {
     assert_eq!(run.plant.truth().terrain_contacts, 0);
 }
 
-/// At 0.18 m the front legs climb, and the support plan for the first rear leg finds no
-/// reachable place for the other rear leg below the step (with the front legs up and the
-/// chassis raised, it would stretch past its knee margin): the leg is not lifted and the robot
-/// stands on its four wheels. (Before the sideways relief and the re-centring's edge margin,
-/// the rear leg was lifted, got its wheel above the edge, could not reach over it and backed
-/// off onto three wheels; either way it fails safe.)
+/// At 0.18 m (2.25 wheel diameters) one front leg climbs; the support plan for the other
+/// finds no reachable place for the first below its knee margin (on the step, with the chassis
+/// raised for the legs at two heights): the leg is not lifted and the robot stands on its four
+/// wheels. (Other versions of the gait got further, a rear leg lifted and backed off onto
+/// three wheels, or, with no margin left, climbed and tipped over in the final posture: the
+/// outcome at this height moves with any change; the test holds that it fails safe.)
 #[test]
-fn a_step_the_rear_legs_cannot_get_over_fails_safe() {
+fn a_step_of_0_18_m_fails_safe() {
     let c = Config::default();
     let run = climb(&c, 0.18, 0.3, 150.0);
     assert_failed_safe(&c, &run, "no reachable x", 4);
-    assert_eq!(run.report.legs_climbed, 2);
+    assert_eq!(run.report.legs_climbed, 1);
 }

@@ -21,7 +21,7 @@ use nalgebra::{Point2, Point3, Vector2, Vector3};
 use hwlv_protocol as proto;
 use hwlv_protocol::Phase;
 use hwlv_sim::kinematics::{world_from_platform, JointAngles};
-use hwlv_sim::{centre_of_pressure, Config, LegId, RobotModel, SupportPolygon};
+use hwlv_sim::{Config, LegId, RobotModel, SupportPolygon};
 
 use super::support::{plan_support_with, SupportPlan};
 
@@ -93,12 +93,14 @@ pub struct GaitPlanner {
     /// The chassis move up (or down) on four legs before the support plan, when the plan failed
     /// at the height the chassis stood at, m; made at most once per lifted leg.
     plan_move_m: Option<f64>,
-    /// When the chassis lowering for a touchdown out of reach ends, and the support legs' mean
-    /// ankle z in {P} when it began.
+    /// When the chassis lowering for a touchdown out of reach ends.
     lowering_until: Option<f64>,
-    lower_ref_z: f64,
-    /// The free leg's ankle x in {P} the last time it pressed the face while climbing.
-    press_x: f64,
+    /// How far the free leg's ankle stood ahead of the support legs' mean, in x of {W} axes,
+    /// the last time it pressed the face while climbing, m: the support wheels stay where they
+    /// are, so this places the face on the ground whatever the chassis does after (the CoG
+    /// hold moves it, and a pitch turns {P}).
+    #[serde(default)]
+    press_ahead_m: f64,
     /// For each leg on the step, how far its wheel centre was past the edge at touchdown (from
     /// where the wheel pressed the face), and the wheel's encoder travel then, m: the wheel has
     /// since rolled on by its travel less that (a braked wheel does not move over the tread).
@@ -109,6 +111,12 @@ pub struct GaitPlanner {
     fx_filtered: f64,
     /// The free leg's ankle z in {P} while it still stood on the ground.
     ground_z: f64,
+    /// Then, its ankle z above the support legs' mean, in {W} axes (levelled by the IMU), m:
+    /// the support wheels stay where they are on the ground, so its rise over them at the
+    /// touchdown is the step's height, whatever the chassis did meanwhile (rose, lowered,
+    /// pitched).
+    #[serde(default)]
+    ground_rel_z: f64,
     step_heights_m: Vec<f64>,
     /// The step height each climbed leg measured at its touchdown.
     heights: [f64; 4],
@@ -133,17 +141,13 @@ pub struct GaitPlanner {
     /// Whether it has stepped on any state (the first state's sim time is no gap).
     #[serde(default)]
     stepped: bool,
-    /// The chassis trim made on three legs so far to level the loads, m in (x, y) of {W};
-    /// undone with the chassis shift.
-    #[serde(default)]
-    trim_m: Vector2<f64>,
-    /// The measured centre of pressure's offset from the support triangle's centroid, low-pass
-    /// filtered, m.
-    #[serde(default)]
-    trim_error_m: Vector2<f64>,
-    /// Whether the trim moved the chassis on the last step.
+    /// Whether the trim, the CoG hold or the relief moved on the last step.
     #[serde(default)]
     trim_moving: bool,
+    /// How far the CoG hold has moved the chassis on these three legs, m in (x, y) of {W};
+    /// undone with the chassis shift.
+    #[serde(default)]
+    cog_hold_m: Vector2<f64>,
     /// Each support leg's sideways contact force less the mean of the three, low-pass
     /// filtered, N (the sideways relief, [`GaitPlanner::trim_loads`]).
     #[serde(default)]
@@ -238,7 +242,6 @@ impl GaitPlanner {
             relaxed_at: None,
             lowest: (f64::INFINITY, 0.0),
             lowering_until: None,
-            lower_ref_z: 0.0,
             recentre_shift: Vector3::zeros(),
             edge_move_m: 0.0,
             plan_move_m: None,
@@ -247,12 +250,13 @@ impl GaitPlanner {
             pre_shift_step: Vector3::zeros(),
             pre_shift_total: Vector3::zeros(),
             pre_shift_until: None,
-            press_x: 0.0,
+            press_ahead_m: 0.0,
             tread_m: [None; 4],
             pressed: false,
             released_s: 0.0,
             fx_filtered: 0.0,
             ground_z: 0.0,
+            ground_rel_z: 0.0,
             step_heights_m: Vec::new(),
             heights: [0.0; 4],
             events: Vec::new(),
@@ -266,9 +270,8 @@ impl GaitPlanner {
             paused_s: 0.0,
             last_sim_s: 0.0,
             stepped: false,
-            trim_m: Vector2::zeros(),
-            trim_error_m: Vector2::zeros(),
             trim_moving: false,
+            cog_hold_m: Vector2::zeros(),
             relief_force_n: [0.0; 4],
             relief_m: [0.0; 4],
             lost: Vec::new(),
@@ -606,17 +609,18 @@ impl GaitPlanner {
     }
 
     /// On three legs, once the chassis stands where the plan put it (the shift made, climbing,
-    /// over the edge, lowering), the support legs that hold move the chassis over their locked
-    /// wheels until the measured centre of pressure of their three loads (eq. 9, from the whole
-    /// contact-force estimates) is at the centroid of the triangle, where each carries a third.
-    /// The plan placed the centre of gravity there, but the sideways forces the feet carry at
-    /// different heights (a leg on the step) add a roll couple that moves the loads off it.
+    /// over the edge, lowering), the support legs that hold level their loads, in two ways.
     ///
-    /// Those forces are relieved too: each support leg's tip moves sideways over its locked
-    /// wheel in the direction of the sideways force on it less the mean of the three (at
+    /// The CoG hold: they move the chassis over their locked wheels so that the whole robot's
+    /// centre of gravity stays over the centroid of the support triangle, where each carries a
+    /// third (eq. 9), as the free leg's travel carries it forward ([`GaitPlanner::cog_hold`]).
+    ///
+    /// The sideways relief: each support leg's tip moves sideways over its locked wheel in the
+    /// direction of the sideways force on it less the mean of the three (at
     /// `gait.relief_gain_m_per_n_s`). Three position-held legs on friction squeeze their feet
-    /// against each other (the internal force the contacts can carry); eased, the feet carry
-    /// the weight alone, the couple goes, and the loads follow the centre of gravity (eq. 9).
+    /// against each other (the internal force the contacts can carry), and at different
+    /// heights (a leg on the step) those forces make a roll couple that moves the loads off
+    /// the centre of gravity; eased, the feet carry the weight alone.
     fn trim_loads(
         &mut self,
         s: &proto::SensingState,
@@ -651,48 +655,58 @@ impl GaitPlanner {
             .map(|l| s.legs[l.index()].contact_force_world_n)
             .collect();
         let relief = self.sideways_relief(s, &support, &forces);
-        let Some(forces) = forces.into_iter().collect::<Option<Vec<[f64; 3]>>>() else {
-            return self.relieve(cmds, &support, &Vector2::zeros(), &relief);
-        };
-        let loads: Vec<f64> = forces.iter().map(|f| f[2].max(0.0)).collect();
-        let points: Vec<Point2<f64>> = support
+        let hold = self.cog_hold(s, &support);
+        self.relieve(cmds, &support, &hold, &relief)
+    }
+
+    /// The CoG hold of [`GaitPlanner::trim_loads`]: the chassis velocity over the locked
+    /// wheels, m/s in (x, y) of {W}, that keeps the whole robot's centre of gravity over the
+    /// centroid of the support triangle while the free leg moves (eq. 9 with equal loads: with
+    /// no horizontal forces at the contacts, three legs carry a third each exactly when the
+    /// CoG is there). The CoG is the planner's model at the angles the encoders read (by the
+    /// ankles' forward kinematics), levelled by the IMU; no force enters. Per axis: against the
+    /// offset, outside the deadband, within the speed and the total, and only where every
+    /// support leg keeps its reach and abduction margin.
+    fn cog_hold(&mut self, s: &proto::SensingState, support: &[LegId]) -> Vector2<f64> {
+        let g = &self.config.gait;
+        let mut v = Vector2::zeros();
+        if g.cog_hold_gain_per_s == 0.0 {
+            return v;
+        }
+        let cog = self
+            .model
+            .centre_of_gravity_ground(&self.angles(s), s.roll_rad, s.pitch_rad);
+        let centroid = support
             .iter()
             .map(|l| {
                 let a = s.legs[l.index()].ankle_world_m;
-                Point2::new(a[0], a[1])
+                Vector2::new(a[0], a[1])
             })
-            .collect();
-        let Ok(cop) = centre_of_pressure(&points, &loads) else {
-            return self.relieve(cmds, &support, &Vector2::zeros(), &relief);
-        };
-        let centroid = points.iter().map(|p| p.coords).sum::<Vector2<f64>>() / 3.0;
-        let g = &self.config.gait;
+            .sum::<Vector2<f64>>()
+            / support.len() as f64;
         let dt = self.config.sim.time_step_s;
-        let alpha = low_pass_alpha(dt, g.trim_filter_s);
-        self.trim_error_m += (cop.coords - centroid - self.trim_error_m) * alpha;
-        // Per axis: against the offset, outside the deadband, within the speed and the total
-        // trim, and only where every support leg keeps its reach and abduction margin.
-        let limits = [g.trim_max_x_m, g.trim_max_m];
-        let mut v = Vector2::zeros();
         for axis in 0..2 {
-            let e = self.trim_error_m[axis];
-            if e.abs() <= g.trim_deadband_m || g.trim_gain_per_s == 0.0 {
+            let e = cog[axis] - centroid[axis];
+            if e.abs() <= g.cog_hold_deadband_m {
                 continue;
             }
-            let want = (-g.trim_gain_per_s * e).clamp(-g.trim_speed_m_s, g.trim_speed_m_s);
-            let next = (self.trim_m[axis] + want * dt).clamp(-limits[axis], limits[axis]);
+            let want =
+                (-g.cog_hold_gain_per_s * e).clamp(-g.cog_hold_speed_m_s, g.cog_hold_speed_m_s);
+            let next =
+                (self.cog_hold_m[axis] + want * dt).clamp(-g.cog_hold_max_m, g.cog_hold_max_m);
             let mut dir = Vector2::zeros();
-            dir[axis] = next - self.trim_m[axis];
-            if dir[axis] != 0.0 && self.trim_keeps_legs(s, &support, &dir) {
+            dir[axis] = next - self.cog_hold_m[axis];
+            if dir[axis] != 0.0 && self.trim_keeps_legs(s, support, &dir) {
                 v[axis] = dir[axis] / dt;
+                self.cog_hold_m[axis] = next;
             }
         }
-        self.relieve(cmds, &support, &v, &relief)
+        v
     }
 
     /// The support legs' commands of [`GaitPlanner::trim_loads`]: each moves the chassis by
-    /// the trim `v` over its locked wheel and its tip sideways by its `relief`; `cmds` as
-    /// they are when neither moves.
+    /// the CoG hold's `v` over its locked wheel and its tip sideways by its `relief`; `cmds`
+    /// as they are when neither moves.
     fn relieve(
         &mut self,
         mut cmds: [proto::LegCommand; 4],
@@ -704,8 +718,16 @@ impl GaitPlanner {
             return cmds;
         }
         let dt = self.config.sim.time_step_s;
-        self.trim_m += v * dt;
         self.trim_moving = true;
+        // The free leg keeps its place over the ground (where it is to land): in {P} its target
+        // moves against the chassis.
+        if let Some(free) = self.lifted {
+            if let Some(t) = self.targets[free.index()].as_mut() {
+                t.x -= v.x * dt;
+                t.y -= v.y * dt;
+            }
+            self.land_y -= v.y * dt;
+        }
         for l in support {
             let i = l.index();
             self.relief_m[i] += relief[i] * dt;
@@ -771,6 +793,15 @@ impl GaitPlanner {
                 relief[i] = step / dt;
             }
         }
+        // Only the differences between the legs' motions ease the forces (the feet stay on the
+        // ground, the servos give); their mean would move the chassis sideways, and the centre
+        // of gravity off the centroid: take it out.
+        let common = support.iter().map(|l| relief[l.index()]).sum::<f64>() / support.len() as f64;
+        if common != 0.0 {
+            for l in support {
+                relief[l.index()] -= common;
+            }
+        }
         relief
     }
 
@@ -778,13 +809,19 @@ impl GaitPlanner {
     /// support leg in reach and its abduction `trim_abduction_margin_deg` inside its joint
     /// limits, or at least no nearer to them: a leg pressed to its end stop no longer follows,
     /// and its load can no longer be measured. While a support leg stands below the step, the
-    /// chassis does not move towards it (+x): it would lean that leg's links onto the edge.
+    /// chassis does not move towards it (+x): it would lean that leg's links onto the edge; nor
+    /// while the free leg is still below the edge (before the shift is made, and climbing),
+    /// for its links.
     fn trim_keeps_legs(
         &self,
         s: &proto::SensingState,
         support: &[LegId],
         dir: &Vector2<f64>,
     ) -> bool {
+        let free_below = matches!(self.phase, Phase::ShiftingChassis | Phase::Climbing);
+        if dir.x > 0.0 && free_below {
+            return false;
+        }
         let g = &self.config.gait;
         let ahead = dir.normalize() * g.trim_lookahead_m;
         let p_from_w = world_from_platform(s.roll_rad, s.pitch_rad).inverse();
@@ -1024,7 +1061,7 @@ impl GaitPlanner {
             // While the chassis stands on three legs the free leg travels forward (back off,
             // to the face, over the edge) and carries the CoG with it: aim the CoG behind the
             // target by its move to the middle of that travel, so that it passes over the
-            // target mid-climb.
+            // target mid-climb (and the CoG hold follows it there from either side).
             // The shift moves the free leg in {P} too: a few fixed-point passes.
             let planned = plan.shift.shift_m;
             for _ in 0..3 {
@@ -1153,7 +1190,9 @@ impl GaitPlanner {
     /// travel while climbing, with the chassis shifted by `shift`: the leg keeps its place over
     /// the ground through the shift (so it stands `−shift` away in {P}), climbs in its own plane
     /// from the face, and lands back over that place past the edge. Midway it is lifted, half way
-    /// from the face to over the edge and from its plane to that place, m.
+    /// from the face to over the edge and from its plane to that place, m. (Aimed so, the CoG
+    /// hold has the least to follow either way: a support leg at its reach or abduction margin
+    /// may stop it in one direction.)
     fn free_leg_cog_drift(
         &self,
         angles: &[JointAngles; 4],
@@ -1239,6 +1278,7 @@ impl GaitPlanner {
         self.targets = [None; 4];
         let g = &self.config.gait;
         self.ground_z = Self::ankle(s, leg).z;
+        self.ground_rel_z = Self::over_support(s, leg).z;
         // First back off the face on the ground, the wheel rolling (the chassis, pressed
         // towards the face by what the legs still store, follows a few mm), then lift.
         let back = Self::ankle(s, leg) + Vector3::new(-g.back_off_m, 0.0, 0.0);
@@ -1275,8 +1315,7 @@ impl GaitPlanner {
         }
         let shift = self.remaining_shift();
         self.until = self.now + self.motion_time(shift.norm(), self.config.gait.shift_speed_m_s);
-        self.trim_m = Vector2::zeros();
-        self.trim_error_m = Vector2::zeros();
+        self.cog_hold_m = Vector2::zeros();
         self.relief_force_n = [0.0; 4];
         self.relief_m = [0.0; 4];
         self.enter(
@@ -1321,7 +1360,11 @@ impl GaitPlanner {
             .as_ref()
             .map(|p| p.shift.shift_m)
             .unwrap_or_default();
-        Vector3::new(planned.x + self.trim_m.x, planned.y + self.trim_m.y, 0.0)
+        Vector3::new(
+            planned.x + self.cog_hold_m.x,
+            planned.y + self.cog_hold_m.y,
+            0.0,
+        )
     }
 
     /// Every leg moves its tip down by `dz` with the wheel locked: the chassis rises by `dz`.
@@ -1413,7 +1456,7 @@ impl GaitPlanner {
         let fx = self.fx_filtered;
         if fx < -2.0 * g.end_force_n {
             self.pressed = true;
-            self.press_x = Self::ankle(s, leg).x;
+            self.press_ahead_m = Self::over_support(s, leg).x;
         }
         if self.pressed && fx > -g.end_force_n {
             self.released_s += dt;
@@ -1570,7 +1613,9 @@ impl GaitPlanner {
                         // Back off the face (5 mm steps, up to 5 cm more) to where the leg,
                         // lowered, reaches the ground with its links clear of the edge (where
                         // the wheel pressed the face); else where it reaches the ground at all.
-                        let edge_x = self.press_x + self.model.wheel_radius_m;
+                        let edge_x = a.x - Self::over_support(s, leg).x
+                            + self.press_ahead_m
+                            + self.model.wheel_radius_m;
                         let h = a.z - self.ground_z - g.over_rise_m;
                         let least = g.back_off_m + self.model.wheel_radius_m;
                         let backs: Vec<f64> = (0..=10).map(|k| least + 0.005 * k as f64).collect();
@@ -1669,7 +1714,7 @@ impl GaitPlanner {
         if self.stage == 0 {
             // Landed on the tread (the wheel has passed the face: it rose clear and moved over).
             if fz > g.touchdown_force_n {
-                self.land(s, leg, &a, "");
+                self.land(s, leg, "");
                 return self.hold_all();
             }
             // A leg that stops going down has reached the end of its reach and can press no
@@ -1679,7 +1724,7 @@ impl GaitPlanner {
             }
             let at_reach = self.now - self.lowest.1 > g.stall_s;
             if at_reach && fz > self.config.detection.contact_force_n {
-                self.land(s, leg, &a, "at the end of its reach");
+                self.land(s, leg, "at the end of its reach");
                 return self.hold_all();
             }
             if a.z < self.ground_z - 0.02 {
@@ -1689,9 +1734,6 @@ impl GaitPlanner {
             if at_reach {
                 // Out of reach above the tread: lower the chassis on the support legs (their
                 // tips rise in {P}), up to max_lower_m, until the wheel touches.
-                if self.lowering_until.is_none() {
-                    self.lower_ref_z = self.support_mean_z(s, leg);
-                }
                 let until = *self.lowering_until.get_or_insert_with(|| {
                     self.now + g.max_lower_m / g.shift_speed_m_s + g.settle_s
                 });
@@ -1725,26 +1767,24 @@ impl GaitPlanner {
         cmds
     }
 
-    /// The mean ankle z in {P} of the legs other than `free`.
-    fn support_mean_z(&self, s: &proto::SensingState, free: LegId) -> f64 {
-        LegId::ALL
+    /// The ankle of `leg` less the mean of the other three's, in {W} axes, m. While those
+    /// three stand on locked wheels, this is fixed to the ground: it moves only with `leg`.
+    fn over_support(s: &proto::SensingState, leg: LegId) -> Vector3<f64> {
+        let at = |l: LegId| Vector3::from(s.legs[l.index()].ankle_world_m);
+        let support = LegId::ALL
             .into_iter()
-            .filter(|l| *l != free)
-            .map(|l| s.legs[l.index()].ankle_platform_m[2])
-            .sum::<f64>()
-            / 3.0
+            .filter(|l| *l != leg)
+            .map(at)
+            .sum::<Vector3<f64>>()
+            / 3.0;
+        at(leg) - support
     }
 
-    /// The free leg has landed on the tread: its rise is the step's height. A leg that came
-    /// down at the level it started from never got over the edge: the climb stops there.
-    fn land(&mut self, s: &proto::SensingState, leg: LegId, a: &Point3<f64>, how: &str) {
-        // In {P}: less however far the chassis was lowered to reach (the support ankles rose).
-        let lowered = if self.lowering_until.is_some() {
-            self.support_mean_z(s, leg) - self.lower_ref_z
-        } else {
-            0.0
-        };
-        let h = a.z - self.ground_z - lowered;
+    /// The free leg has landed on the tread: its rise over the support wheels since it stood
+    /// on the ground is the step's height. A leg that came down at the level it started from
+    /// never got over the edge: the climb stops there.
+    fn land(&mut self, s: &proto::SensingState, leg: LegId, how: &str) {
+        let h = Self::over_support(s, leg).z - self.ground_rel_z;
         if h < self.config.gait.min_step_m {
             self.targets = [None; 4];
             self.fail(format!(
@@ -1755,7 +1795,7 @@ impl GaitPlanner {
         self.step_heights_m.push(h);
         self.heights[leg.index()] = h;
         self.tread_m[leg.index()] = Some((
-            a.x - (self.press_x + self.model.wheel_radius_m),
+            Self::over_support(s, leg).x - (self.press_ahead_m + self.model.wheel_radius_m),
             s.legs[leg.index()].wheel_travel_m,
         ));
         self.targets = [None; 4];
@@ -1803,7 +1843,7 @@ impl GaitPlanner {
                     self.climbed[leg.index()] = true;
                     self.relocated_dx = [0.0; 4];
                     self.plan = None;
-                    self.trim_m = Vector2::zeros();
+                    self.cog_hold_m = Vector2::zeros();
                     self.relief_m = [0.0; 4];
                     self.recentre(s);
                     return self.hold_all();
