@@ -1,7 +1,12 @@
 //! Diagnostic: the direct loop on a step, printing every phase change with the ground truth
 //! (chassis pose and yaw, wheel contacts) beside what the planner saw: each leg's sensed and
 //! true force in {4} and its whole contact-force estimate against the truth; at the end the
-//! support-load deviation of each lifted leg's judged phases (median, p90, p99, max).
+//! support-load deviation of each lifted leg's judged phases (median, p90, p99, max). With
+//! `HWLV_TRACE_FROM=T`, every 50 ticks from sim time T: the CoG's offset from the support
+//! triangle's centroid as the planner's CoG hold sees it (model CoG at the encoders' angles,
+//! IMU-levelled) beside the true one, the chassis, and each leg's ankle, force and contact; and
+//! at each touch of a link other than a wheel, where the knees and wheels truly are against the
+//! step's edge.
 //!
 //! `cargo run --release -p hwlv-tests --example climb_trace -- HEIGHT [SECONDS] [STEP_X]`
 //! (`HWLV_STEP_AHEAD=D`: the step D before the front wheels instead, as `hwlv climb` places it)
@@ -28,7 +33,7 @@ fn main() {
         .collect();
     let height = args.first().copied().unwrap_or(0.08);
     let seconds = args.get(1).copied().unwrap_or(200.0);
-    let step_x = args.get(2).copied().unwrap_or(0.5);
+    let step_x_arg = args.get(2).copied().unwrap_or(0.5);
     // HWLV_CONFIG=FILE replaces the embedded default.
     let cfg = match std::env::var_os("HWLV_CONFIG") {
         Some(f) => Config::from_file(std::path::Path::new(&f)).unwrap(),
@@ -37,8 +42,10 @@ fn main() {
     // HWLV_STEP_AHEAD=D places the step as the climb command does (D before the front wheels).
     let terrain = match std::env::var("HWLV_STEP_AHEAD") {
         Ok(d) => Terrain::step_ahead(&cfg, height, d.parse().unwrap()),
-        Err(_) => Terrain::with_step(cfg.terrain.ground_size_m, step_x, height, 2.0),
+        Err(_) => Terrain::with_step(cfg.terrain.ground_size_m, step_x_arg, height, 2.0),
     };
+    // The step's face, wherever it was placed.
+    let step_x = terrain.steps.first().map_or(step_x_arg, |b| b.start_x_m);
     let mut plant = Plant::new(&cfg, &terrain).unwrap();
     let mut sensing = Sensing::new(&cfg);
     let mut planner = GaitPlanner::new(&cfg).unwrap();
@@ -157,6 +164,22 @@ fn main() {
                 "       modelled clearance from the edge: {}",
                 clear.join(", ")
             );
+            // Where each leg's knee and wheel truly are against the edge (x, z in {W}).
+            let at: Vec<String> = LegId::ALL
+                .iter()
+                .map(|l| {
+                    let lt = &truth.legs[l.index()].links;
+                    let (k, w) = (lt[2].position_m, lt[4].position_m);
+                    format!(
+                        "{l} knee ({:+.3},{:.3}) wheel ({:+.3},{:.3})",
+                        k[0] - step_x,
+                        k[2],
+                        w[0] - step_x,
+                        w[2]
+                    )
+                })
+                .collect();
+            println!("       true, x from the edge: {}", at.join(", "));
         }
         let _ = &mut min_mos;
         let now = s.header.sim_time_ns as f64 * 1e-9;
@@ -180,9 +203,43 @@ fn main() {
                     )
                 })
                 .collect();
+            // The CoG offset from the support centroid the planner's CoG hold sees (the model
+            // at the encoders' angles, levelled by the IMU), beside the true one.
+            let offsets = status.lifted_leg.map(|free| {
+                let support: Vec<LegId> = LegId::ALL.into_iter().filter(|l| *l != free).collect();
+                let q = plant
+                    .sensors()
+                    .legs
+                    .map(|l| hwlv_sim::kinematics::JointAngles::from(l.joint_angles_rad));
+                let cog = plant
+                    .model()
+                    .centre_of_gravity_ground(&q, s.roll_rad, s.pitch_rad);
+                let mean = |f: &dyn Fn(LegId) -> [f64; 3]| {
+                    support
+                        .iter()
+                        .map(|l| f(*l))
+                        .fold([0.0; 2], |m, a| [m[0] + a[0] / 3.0, m[1] + a[1] / 3.0])
+                };
+                let seen = mean(&|l| s.legs[l.index()].ankle_world_m);
+                let truth_c = mean(&|l| {
+                    truth.legs[l.index()]
+                        .contact
+                        .as_ref()
+                        .map_or([f64::NAN; 3], |c| c.point_m)
+                });
+                let com = truth.centre_of_mass_m;
+                format!(
+                    "CoG-centroid seen ({:+.4},{:+.4}) true ({:+.4},{:+.4})",
+                    cog.x - seen[0],
+                    cog.y - seen[1],
+                    com[0] - truth_c[0],
+                    com[1] - truth_c[1]
+                )
+            });
             println!(
-                "  t {now:.2} {:?} ch({:.3},{:.3},{:.3}) yaw {:+.2} {}",
+                "  t {now:.2} {:?} {} ch({:.3},{:.3},{:.3}) yaw {:+.2} {}",
                 planner.phase(),
+                offsets.unwrap_or_default(),
                 p[0],
                 p[1],
                 p[2],
