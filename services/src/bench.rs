@@ -49,6 +49,13 @@ pub struct BenchArgs {
     /// Sim time of the 0.16 m climb for the closed loop three ways, s (0: skip them).
     #[arg(long, value_name = "S", default_value_t = 20.0)]
     pub loop_seconds: f64,
+    /// Last, time a cold build of the workspace (`cargo test --release --workspace --no-run`
+    /// into an empty target directory, removed afterwards): 20+ minutes on two cores.
+    #[arg(long)]
+    pub cold_build: bool,
+    /// The workspace to build cold (this directory or one above it).
+    #[arg(long, value_name = "DIR", default_value = ".")]
+    pub workspace: std::path::PathBuf,
     /// Print one JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -405,6 +412,10 @@ pub fn example_sensor_readings(config: &Config) -> Result<proto::Message, proto:
 
 /// `hwlv bench`.
 pub fn run(config: &Config, args: &BenchArgs, out: &mut dyn Write) -> Result<(), CliError> {
+    // A wrong --workspace fails now, not after the other cases.
+    if args.cold_build {
+        crate::cold_build::workspace_root(&args.workspace)?;
+    }
     let mut results = if args.plant_only {
         Vec::new()
     } else {
@@ -460,6 +471,18 @@ pub fn run(config: &Config, args: &BenchArgs, out: &mut dyn Write) -> Result<(),
         )?
     };
     let anchor = mujoco_anchor(&args.mujoco);
+    // Last, alone: it loads every core for minutes.
+    let cold = if args.cold_build {
+        if !args.json {
+            eprintln!(
+                "cold build of the workspace ({}): cargo's progress follows",
+                crate::cold_build::BUILD_ARGS.join(" ")
+            );
+        }
+        Some(crate::cold_build::cold_build(&args.workspace)?)
+    } else {
+        None
+    };
     if args.json {
         let anchor = match &anchor {
             Ok(v) => v.clone(),
@@ -475,6 +498,7 @@ pub fn run(config: &Config, args: &BenchArgs, out: &mut dyn Write) -> Result<(),
                 "loop": loops,
                 "scaling": scaling,
                 "scaling_verdict": scaling_verdict(&scaling),
+                "cold_build": cold,
             })
         )?;
     } else {
@@ -569,6 +593,17 @@ pub fn run(config: &Config, args: &BenchArgs, out: &mut dyn Write) -> Result<(),
                 )?;
             }
             writeln!(out, "{}", scaling_verdict(&scaling))?;
+        }
+        if let Some(c) = &cold {
+            writeln!(
+                out,
+                "cold build (`{}` in {}, empty target directory, {} cores): {} min {:02.0} s",
+                c.command,
+                c.workspace.display(),
+                c.cores,
+                (c.wall_s / 60.0).floor(),
+                c.wall_s % 60.0
+            )?;
         }
     }
     Ok(())

@@ -7,6 +7,7 @@ pub mod alive;
 pub mod bench;
 pub mod checkpoint;
 pub mod cli;
+pub mod cold_build;
 pub mod conic;
 pub mod distributed;
 pub mod faults;
