@@ -60,6 +60,8 @@ pub struct SweepRow {
     pub sim_time_s: f64,
     pub min_mos_m: Option<f64>,
     pub max_load_imbalance: Option<f64>,
+    /// Ticks on which a link other than a wheel touched the terrain.
+    pub link_contact_ticks: u64,
     pub wall_time_s: f64,
     /// Why it did not succeed.
     pub reason: Option<String>,
@@ -82,6 +84,7 @@ impl SweepRow {
             sim_time_s: r.sim_time_s,
             min_mos_m: r.metrics.min_mos_m,
             max_load_imbalance: r.metrics.max_load_imbalance,
+            link_contact_ticks: r.metrics.non_wheel_contact_ticks,
             wall_time_s,
             reason,
         }

@@ -180,6 +180,7 @@ fn climb_on_flat_ground_drives_on_reports_no_step_and_records_every_tick() {
     assert_eq!(v["success"], true, "{v}");
     assert_eq!(v["legs_climbed"], 0);
     assert_eq!(v["missed_ticks"], 0);
+    assert_eq!(v["link_contact_ticks"], 0, "{v}");
     assert_eq!(v["recording"], rrd_s);
     let phases = v["phases"].as_array().unwrap();
     assert!(
@@ -516,6 +517,8 @@ fn a_sweep_climbs_each_height_and_records_the_envelope() {
         "{r}"
     );
     assert!(r["min_mos_m"].as_f64().unwrap() >= 0.02, "{r}");
+    // No link but a wheel touched the terrain (ground truth).
+    assert_eq!(r["link_contact_ticks"], 0, "{r}");
     let climb = r["climb_time_s"].as_f64().unwrap();
     assert!(
         climb > 10.0 && climb < r["sim_time_s"].as_f64().unwrap(),
@@ -534,4 +537,25 @@ fn a_sweep_climbs_each_height_and_records_the_envelope() {
         .filter(|e| e.file_name().to_string_lossy().contains("partial"))
         .collect();
     assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+/// `hwlv bench --cold-build` checks its workspace before it measures anything (the other cases
+/// take minutes, the build twenty).
+#[test]
+fn bench_refuses_a_cold_build_without_a_workspace_at_once() {
+    refused(
+        &["bench", "--cold-build", "--workspace", "/nonexistent/hwlv"],
+        &["--workspace /nonexistent/hwlv"],
+    );
+    let outside = std::env::temp_dir().join(format!("hwlv-bench-outside-{}", std::process::id()));
+    std::fs::create_dir_all(&outside).unwrap();
+    let o = hwlv(&[
+        "bench",
+        "--cold-build",
+        "--workspace",
+        outside.to_str().unwrap(),
+    ]);
+    std::fs::remove_dir_all(&outside).unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("no Cargo workspace"), "{}", stderr(&o));
 }

@@ -305,6 +305,7 @@ pub fn print_report(
                 "real_time_factor": report.sim_time_s / report.wall_time_s.max(1e-9),
                 "min_mos_m": m.min_mos_m,
                 "max_load_imbalance": m.max_load_imbalance,
+                "link_contact_ticks": m.non_wheel_contact_ticks,
                 "clock": clock.map_or("direct".to_string(), |c| format!("{c:?}").to_lowercase()),
                 "ticks": report.ticks,
                 "missed_ticks": report.missed_ticks,
@@ -409,6 +410,14 @@ pub fn print_report(
             m.max_load_imbalance
                 .map_or("-".to_string(), |v| format!("{:.1}%", 100.0 * v))
         )?;
+        if m.non_wheel_contact_ticks > 0 {
+            writeln!(
+                out,
+                "Ground truth: a link other than a wheel touched the terrain on {} ticks ({:.2}% of the run).",
+                m.non_wheel_contact_ticks,
+                100.0 * m.non_wheel_contact_ticks as f64 / report.ticks.max(1) as f64
+            )?;
+        }
     }
     match reason {
         None => Ok(()),

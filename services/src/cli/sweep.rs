@@ -39,12 +39,12 @@ pub struct SweepArgs {
 fn table(rows: &[SweepRow], wheel_diameter_m: f64) -> String {
     let opt = |x: Option<f64>, f: &dyn Fn(f64) -> String| x.map_or("-".to_string(), f);
     let mut t = String::from(
-        "| step height | × wheel diameter | climbed | legs | climb time | least MoS | largest load deviation | wall time | why not |\n\
-         | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | --- |\n",
+        "| step height | × wheel diameter | climbed | legs | climb time | least MoS | largest load deviation | link contact ticks | wall time | why not |\n\
+         | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |\n",
     );
     for r in rows {
         t.push_str(&format!(
-            "| {:.3} m | {:.2} | {} | {} | {} | {} | {} | {:.1} s | {} |\n",
+            "| {:.3} m | {:.2} | {} | {} | {} | {} | {} | {} | {:.1} s | {} |\n",
             r.height_m,
             r.height_m / wheel_diameter_m,
             if r.success { "yes" } else { "no" },
@@ -52,6 +52,7 @@ fn table(rows: &[SweepRow], wheel_diameter_m: f64) -> String {
             opt(r.climb_time_s, &|v| format!("{v:.1} s")),
             opt(r.min_mos_m, &|v| format!("{v:.3} m")),
             opt(r.max_load_imbalance, &|v| format!("{:.1}%", 100.0 * v)),
+            r.link_contact_ticks,
             r.wall_time_s,
             r.reason.as_deref().unwrap_or("").replace('|', "/"),
         ));
@@ -167,6 +168,7 @@ pub fn run(cli: &Cli, args: &SweepArgs, out: &mut dyn Write) -> Result<(), CliEr
                     "sim_time_s": r.sim_time_s,
                     "min_mos_m": r.min_mos_m,
                     "max_load_imbalance": r.max_load_imbalance,
+                    "link_contact_ticks": r.link_contact_ticks,
                     "wall_time_s": r.wall_time_s,
                     "reason": r.reason,
                 })).collect::<Vec<_>>(),
