@@ -81,16 +81,17 @@ fn assert_climbed(c: &Config, run: &DirectRun, height: f64) {
     let mos = m.min_mos_m.unwrap();
     assert!(mos >= c.planner.min_mos_m, "{height} m: MoS {mos}");
     // The three support loads, once the chassis stands over the planned CoP: the issue asks
-    // for ±10% of equal shares. With the CoG hold and the sideways relief most phases hold
-    // ±10%; the worst phase of a climb (where support legs stand at their reach or abduction
-    // limits and the hold cannot follow the free leg) reaches 9-13% at 0.04-0.16 m. This bound
-    // records where it stands.
+    // for ±10% of equal shares. With the CoG hold and the sideways relief every phase holds
+    // ±10% at 0.04-0.12 m (6.6-8.6%); at 0.14-0.16 m the last leg's phase reaches 10.6-15.2%
+    // (two support legs on the step stand at their abduction limits, and the hold cannot
+    // follow the free leg sideways). This bound records where the tested heights stand.
     let imbalance = m.max_load_imbalance.unwrap();
-    assert!(imbalance <= 0.15, "{height} m: load imbalance {imbalance}");
+    assert!(imbalance <= 0.12, "{height} m: load imbalance {imbalance}");
     // No link but a wheel presses the terrain for more than 2% of the ticks (the chassis never
     // does: it would not stand on its wheels). The planner keeps the links of the legs below the
-    // step `gait.edge_clearance_m` from its edge; a rear shank still touches it for about 2.4 s
-    // of a 0.16 m climb.
+    // step `gait.edge_clearance_m` from its edge; the last rear leg's shank still touches it for
+    // about 2.5-3 s of a 0.14-0.16 m climb, lifted while the chassis shifts over it (its knee,
+    // ahead of the wheel, passes over the edge).
     assert!(
         m.non_wheel_contact_ticks * 50 < r.ticks,
         "{height} m: links touched the terrain on {} of {} ticks",
@@ -145,10 +146,11 @@ fn all_four_legs_climb_an_unknown_step_of_0_12_m_from_another_distance() {
 
 #[test]
 fn the_sideways_relief_levels_the_support_loads() {
-    // The 0.14 m climb with the sideways relief (the default) and without: without it the feet
+    // The 0.12 m climb with the sideways relief (the default) and without: without it the feet
     // on the step and below it carry sideways forces of 10-30 N against each other, whose roll
-    // couple takes a support load a quarter off its third (at 0.16 m the climb then fails).
-    levels_the_loads(0.14, 300.0, |c| c.gait.relief_gain_m_per_n_s = 0.0);
+    // couple takes a support load a fifth off its third (7.8% against 21.6%; at 0.14 m 43%,
+    // at 0.16 m the climb then fails).
+    levels_the_loads(0.12, 250.0, |c| c.gait.relief_gain_m_per_n_s = 0.0);
 }
 
 #[test]

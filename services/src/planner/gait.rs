@@ -808,27 +808,46 @@ impl GaitPlanner {
     /// Whether moving the chassis along `dir` (for another `trim_lookahead_m`) keeps every
     /// support leg in reach and its abduction `trim_abduction_margin_deg` inside its joint
     /// limits, or at least no nearer to them: a leg pressed to its end stop no longer follows,
-    /// and its load can no longer be measured. While a support leg stands below the step, the
-    /// chassis does not move towards it (+x): it would lean that leg's links onto the edge; nor
-    /// while the free leg is still below the edge (before the shift is made, and climbing),
-    /// for its links.
+    /// and its load can no longer be measured. Towards the step (+x) the chassis leans the legs
+    /// still below it onto the edge: a support leg below the step, and the free leg while it is
+    /// below the edge (the shift being made, climbing), must keep their links
+    /// `gait.edge_clearance_m` from it there ([`GaitPlanner::edge_clearance`], at the height
+    /// the climbed legs measured; before any has climbed, never).
     fn trim_keeps_legs(
         &self,
         s: &proto::SensingState,
         support: &[LegId],
         dir: &Vector2<f64>,
     ) -> bool {
-        let free_below = matches!(self.phase, Phase::ShiftingChassis | Phase::Climbing);
-        if dir.x > 0.0 && free_below {
-            return false;
-        }
         let g = &self.config.gait;
         let ahead = dir.normalize() * g.trim_lookahead_m;
         let p_from_w = world_from_platform(s.roll_rad, s.pitch_rad).inverse();
         let d = p_from_w * Vector3::new(ahead.x, ahead.y, 0.0);
         let margin = g.trim_abduction_margin_deg.to_radians();
-        // Towards the step the chassis leans a leg still below it onto the edge.
-        let clear_of_edge = |l: &LegId| dir.x <= 0.0 || self.climbed[l.index()];
+        let h = self.mean_climbed_height();
+        // The legs and the edge both move by −d in {P}.
+        let clears = |l: LegId, a: Point3<f64>, edge_x: f64, h: f64| {
+            self.edge_clearance(l, &(a - d), edge_x - d.x, h) >= g.edge_clearance_m
+        };
+        if dir.x > 0.0 && matches!(self.phase, Phase::ShiftingChassis | Phase::Climbing) {
+            let Some(free) = self.lifted else {
+                return false;
+            };
+            // The free wheel is at the face or behind it; the edge stands h above its ground.
+            let a = Self::ankle(s, free);
+            let risen = a.z - self.ground_z;
+            if h <= 0.0 || !clears(free, a, a.x + self.model.wheel_radius_m, h - risen) {
+                return false;
+            }
+        }
+        let clear_of_edge = |l: &LegId| {
+            dir.x <= 0.0
+                || self.climbed[l.index()]
+                || (h > 0.0
+                    && self
+                        .edge_x(s, *l)
+                        .is_some_and(|e| clears(*l, Self::ankle(s, *l), e, h)))
+        };
         support.iter().all(|l| {
             if !clear_of_edge(l) {
                 return false;
