@@ -203,9 +203,10 @@ async fn plant_process(ep: &str) -> (serde_json::Value, String) {
         .unwrap()
         .unwrap();
     // Not a complete climb in 6 s: the plant reports the run and exits 1.
-    assert_eq!(plant.status.code(), Some(1), "{plant:?}");
-    let report: serde_json::Value = serde_json::from_slice(&plant.stdout).unwrap();
     let err = String::from_utf8_lossy(&plant.stderr).to_string();
+    assert_eq!(plant.status.code(), Some(1), "{plant:?}");
+    let report: serde_json::Value = serde_json::from_slice(&plant.stdout)
+        .unwrap_or_else(|e| panic!("the plant printed no report ({e}): {err}"));
     assert_eq!(report["ticks"], 6000, "{report}");
     assert_eq!(report["missed_ticks"], 0, "{report}\n{err}");
     (report, err)

@@ -19,12 +19,25 @@ impl Drop for Guard {
     }
 }
 
+/// A loopback port free now, below Linux's ephemeral range (32768-60999). A port the OS hands
+/// out for `bind(0)` lies inside that range, where any outgoing connection of the test's other
+/// processes (a zenoh peer dialling out) may take it as its source port before the service meant
+/// to listen on it has started: the service then fails to listen ("address in use"), as one CI
+/// run's plant did. Tests of one binary run on threads: a counter spreads them.
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    use std::sync::atomic::{AtomicU32, Ordering};
+    const LOW: u32 = 20000;
+    const SPAN: u32 = 12000;
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    let start = std::process::id().wrapping_mul(7919);
+    loop {
+        let k = NEXT.fetch_add(1, Ordering::Relaxed);
+        let port = (LOW + start.wrapping_add(k.wrapping_mul(37)) % SPAN) as u16;
+        if std::net::TcpListener::bind(("127.0.0.1", port)).is_ok() {
+            return port;
+        }
+        assert!(k < 100_000, "no free loopback port in {LOW}-{}", LOW + SPAN);
+    }
 }
 
 /// The child's stderr lines as they come (collected by a thread).
