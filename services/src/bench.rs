@@ -595,14 +595,16 @@ pub fn run(config: &Config, args: &BenchArgs, out: &mut dyn Write) -> Result<(),
             writeln!(out, "{}", scaling_verdict(&scaling))?;
         }
         if let Some(c) = &cold {
+            // Whole seconds first: 1199.6 s is 20 min 00 s, not 19 min 60 s.
+            let s = c.wall_s.round() as u64;
             writeln!(
                 out,
-                "cold build (`{}` in {}, empty target directory, {} cores): {} min {:02.0} s",
+                "cold build (`{}` in {}, empty target directory, {} cores): {} min {:02} s",
                 c.command,
                 c.workspace.display(),
                 c.cores,
-                (c.wall_s / 60.0).floor(),
-                c.wall_s % 60.0
+                s / 60,
+                s % 60
             )?;
         }
     }
