@@ -382,3 +382,76 @@ fn a_support_leg_pressed_against_the_face_is_not_moved_into_it() {
         capped.optimised.mos_m
     );
 }
+
+/// The posture before the last rear leg's lift on a 0.16 m step: legs 1-3 folded 0.16 m up
+/// on the tread (the front legs rolled 0.3 m on, leg 3 0.1 m), leg 4 below at its face.
+fn last_rear_leg_posture(m: &RobotModel) -> [hwlv_sim::kinematics::JointAngles; 4] {
+    let nominal = m.nominal_ankles();
+    let ahead = [0.03, 0.03, 0.01, 0.0];
+    std::array::from_fn(|i| {
+        let mut a = nominal[i];
+        if i < 3 {
+            a.z += 0.16;
+        }
+        a.x += ahead[i];
+        m.legs[i].inverse(&a, 0.0).unwrap().angles
+    })
+}
+
+/// The least distance of the support legs' abductions from their limits after the shift, °.
+fn least_abduction_room_deg(m: &RobotModel, plan: &hwlv_services::planner::SupportPlan) -> f64 {
+    LegId::ALL
+        .into_iter()
+        .filter(|l| *l != plan.lifted)
+        .map(|l| {
+            let lim = m.leg(l).limits[0];
+            let q = plan.shift.angles[l.index()][0];
+            (q - lim.min_rad).min(lim.max_rad - q).to_degrees()
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+#[test]
+fn the_chassis_rises_with_the_shift_to_keep_the_abduction_margin() {
+    let (c, m) = setup();
+    let angles = last_rear_leg_posture(&m);
+    let plan = |c: &Config| {
+        hwlv_services::planner::plan_support(c, &m, LegId::Leg4, BoundsMode::Kinematic, &angles)
+            .unwrap()
+    };
+    // Without the margin the shift's sideways part leaves a leg folded on the step within a
+    // few degrees of its abduction limit.
+    let mut off = c.clone();
+    off.planner.abduction_margin_deg = 0.0;
+    let level = plan(&off);
+    assert_eq!(level.shift.rise_m, 0.0);
+    assert!(least_abduction_room_deg(&m, &level) < c.planner.abduction_margin_deg);
+    // With it, the chassis rises by the least 5 mm step that keeps every support leg that far
+    // inside; the plan is the same otherwise (same legs moved, the CoG over the CoP).
+    let risen = plan(&c);
+    assert!(risen.shift.rise_m > 0.0 && risen.shift.rise_m <= c.gait.max_raise_m + 1e-12);
+    assert_eq!(risen.abduction_margin_deg, c.planner.abduction_margin_deg);
+    let room = least_abduction_room_deg(&m, &risen);
+    assert!(room >= c.planner.abduction_margin_deg - 1e-9, "{room}°");
+    let k = (risen.shift.rise_m / 0.005).round();
+    assert!((risen.shift.rise_m - k * 0.005).abs() < 1e-12);
+    let (cog, _) = m.centre_of_gravity(&risen.shift.angles);
+    assert!((risen.shift.shift_m + cog.xy().coords - risen.optimised.cop_m.coords).norm() < 1e-6);
+    // Where no rise up to gait.max_raise_m keeps it, the plan keeps none and stays level.
+    let mut low = c.clone();
+    low.gait.max_raise_m = 0.0;
+    let kept_none = plan(&low);
+    assert_eq!(kept_none.shift.rise_m, 0.0);
+    assert_eq!(kept_none.abduction_margin_deg, 0.0);
+    // At the nominal posture every leg keeps the margin level.
+    let nominal = hwlv_services::planner::plan_support(
+        &c,
+        &m,
+        LegId::Leg4,
+        BoundsMode::Kinematic,
+        &m.nominal_angles(),
+    )
+    .unwrap();
+    assert_eq!(nominal.shift.rise_m, 0.0);
+    assert!(least_abduction_room_deg(&m, &nominal) >= c.planner.abduction_margin_deg);
+}

@@ -216,6 +216,7 @@ impl std::str::FromStr for BoundsMode {
 pub struct PlannerConfig {
     pub bounds: BoundsMode,
     pub knee_margin_deg: f64,
+    pub abduction_margin_deg: f64,
     pub min_mos_m: f64,
     pub lift_mos_margin_m: f64,
     pub max_tilt_deg: f64,
@@ -715,6 +716,14 @@ impl Validator<'_> {
         self.non_negative("planner.knee_margin_deg", p.knee_margin_deg)?;
         if p.knee_margin_deg >= 90.0 {
             return Err(self.err("planner.knee_margin_deg", "must be below 90°"));
+        }
+        self.non_negative("planner.abduction_margin_deg", p.abduction_margin_deg)?;
+        let (lo, hi) = (c.leg.abduction_limits_deg[0], c.leg.abduction_limits_deg[1]);
+        if 2.0 * p.abduction_margin_deg >= hi - lo {
+            return Err(self.err(
+                "planner.abduction_margin_deg",
+                format!("must be below half the abduction range [{lo}°, {hi}°]"),
+            ));
         }
         self.non_negative("planner.min_mos_m", p.min_mos_m)?;
         self.non_negative("planner.lift_mos_margin_m", p.lift_mos_margin_m)?;

@@ -328,6 +328,18 @@ impl LegGeometry {
         })
     }
 
+    /// The hip abduction θ1 that points this leg's plane at an ankle target in {P} with the
+    /// ankle below the hip (the branch [`LegKinematics::inverse`] prefers), whatever the joint
+    /// limits and the reach: how far a leg at or past its end stop would have to turn. `None`
+    /// for a target within the hip offset L1 of the abduction axis, or not finite.
+    pub fn abduction_rad(&self, ankle_in_platform: &Point3<f64>) -> Option<f64> {
+        let p0 = platform_from_hip0_rotation().inverse()
+            * (ankle_in_platform.coords - self.hip_in_platform_m);
+        let rho2 = p0[0] * p0[0] + p0[1] * p0[1] - self.l1_m * self.l1_m;
+        (rho2 > 0.0 && rho2.is_finite())
+            .then(|| wrap_angle(p0[1].atan2(p0[0]) - (-self.l1_m).atan2(rho2.sqrt())))
+    }
+
     /// Inverse kinematics for `target`, or, when it is out of reach, for the nearest point on
     /// the line from the hip to the target that the leg reaches (bisection, continuous in the
     /// target). `None` if even halfway to the hip is unreachable.

@@ -15,6 +15,8 @@ pub enum StabilityError {
     LengthMismatch(usize, usize),
     #[error("a contact point or force is not finite")]
     NotFinite,
+    #[error("axis {0}: must be 0 (x) or 1 (y)")]
+    Axis(usize),
 }
 
 /// Eq. (9): the centre of pressure `(Σ f_zi x_i / Σ f_zi, Σ f_zi y_i / Σ f_zi)`, the point about
@@ -139,4 +141,95 @@ pub fn margin_of_stability(
     p: &Point2<f64>,
 ) -> Result<f64, StabilityError> {
     Ok(SupportPolygon::from_contacts(contacts)?.margin_of_stability(p))
+}
+
+/// Eq. (8)-(9) solved for the forces of a tripod: the normal loads of three contacts at
+/// `points`, as shares of the weight (they sum to 1), that carry a weight over `cog` with no
+/// horizontal forces at the contacts: the barycentric coordinates of `cog` in the triangle.
+/// Negative outside it.
+pub fn tripod_shares(
+    points: &[Point2<f64>; 3],
+    cog: &Point2<f64>,
+) -> Result<[f64; 3], StabilityError> {
+    if !cog.coords.iter().all(|c| c.is_finite()) {
+        return Err(StabilityError::NotFinite);
+    }
+    let (g, base) = tripod_share_map(points)?;
+    let d = cog - points[0];
+    Ok(std::array::from_fn(|i| base[i] + g[i].dot(&d)))
+}
+
+/// The affine map of [`tripod_shares`]: each share's gradient in the CoG, and the shares with
+/// the CoG at `points[0]`.
+fn tripod_share_map(
+    points: &[Point2<f64>; 3],
+) -> Result<([Vector2<f64>; 3], [f64; 3]), StabilityError> {
+    if points
+        .iter()
+        .any(|p| !p.coords.iter().all(|c| c.is_finite()))
+    {
+        return Err(StabilityError::NotFinite);
+    }
+    let (a, b, c) = (points[0], points[1], points[2]);
+    let twice_area = (b - a).perp(&(c - a));
+    let scale = (b - a).norm().max((c - a).norm()).max((c - b).norm());
+    if twice_area.abs() <= 1e-12 * scale * scale || scale == 0.0 {
+        return Err(StabilityError::Degenerate(3));
+    }
+    // Share i is the area of the triangle the CoG makes with the side opposite vertex i,
+    // over the whole: its gradient is that side turned a quarter, over twice the area.
+    let opposite = |i: usize| (points[(i + 1) % 3], points[(i + 2) % 3]);
+    let g = std::array::from_fn(|i| {
+        let (p, q) = opposite(i);
+        let e = q - p;
+        Vector2::new(-e.y, e.x) / twice_area
+    });
+    Ok((g, [1.0, 0.0, 0.0]))
+}
+
+/// Where along `axis` (0: x, 1: y) a tripod's CoG, its other coordinate held at `cog`'s, puts
+/// the three loads nearest equal shares: the coordinate that makes the largest deviation from a
+/// third, `max_i |share_i - 1/3|`, least (the nearest to `cog` among equals). Where the other
+/// coordinate is the centroid's, that is the centroid's.
+pub fn most_even_along(
+    points: &[Point2<f64>; 3],
+    cog: &Point2<f64>,
+    axis: usize,
+) -> Result<f64, StabilityError> {
+    if axis > 1 {
+        return Err(StabilityError::Axis(axis));
+    }
+    let shares = tripod_shares(points, cog)?;
+    let (g, _) = tripod_share_map(points)?;
+    // Deviation i at cog + t along the axis: a_i + b_i t.
+    let a: [f64; 3] = std::array::from_fn(|i| shares[i] - 1.0 / 3.0);
+    let b: [f64; 3] = std::array::from_fn(|i| g[i][axis]);
+    let worst = |t: f64| (0..3).map(|i| (a[i] + b[i] * t).abs()).fold(0.0, f64::max);
+    // The least of a maximum of |affine| lies where one vanishes or two meet.
+    let mut candidates = vec![0.0];
+    for i in 0..3 {
+        if b[i] != 0.0 {
+            candidates.push(-a[i] / b[i]);
+        }
+        for j in 0..i {
+            for sign in [1.0, -1.0] {
+                let slope = b[i] - sign * b[j];
+                if slope.abs() > 1e-15 {
+                    candidates.push((sign * a[j] - a[i]) / slope);
+                }
+            }
+        }
+    }
+    let best = candidates.into_iter().filter(|t| t.is_finite()).fold(
+        (f64::INFINITY, 0.0_f64),
+        |(w, bt), t| {
+            let wt = worst(t);
+            if wt < w - 1e-15 || ((wt - w).abs() <= 1e-15 && t.abs() < bt.abs()) {
+                (wt, t)
+            } else {
+                (w, bt)
+            }
+        },
+    );
+    Ok(cog[axis] + best.1)
 }

@@ -3,7 +3,7 @@
 #![allow(clippy::unwrap_used)]
 
 use hwlv_sim::kinematics::{world_from_platform, IkError, JointAngles};
-use hwlv_sim::stability::{centre_of_pressure, SupportPolygon};
+use hwlv_sim::stability::{centre_of_pressure, most_even_along, tripod_shares, SupportPolygon};
 use hwlv_sim::{Config, LegId, RobotModel, SpringDeflection};
 use nalgebra::{Point2, Point3, Vector3};
 use proptest::prelude::*;
@@ -334,6 +334,94 @@ fn paper_nominal_cop_and_mos() {
     );
 }
 
+/// The largest deviation of three loads from a third, as a fraction of the third.
+fn worst_deviation(shares: &[f64; 3]) -> f64 {
+    shares
+        .iter()
+        .map(|s| (3.0 * s - 1.0).abs())
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn tripod_shares_invert_the_centre_of_pressure() {
+    // The last rear leg's support triangle of a 0.16 m climb (m, in {W}).
+    let pts = [
+        Point2::new(0.857, -0.197),
+        Point2::new(0.595, 0.161),
+        Point2::new(0.543, -0.172),
+    ];
+    let centroid = Point2::from((pts[0].coords + pts[1].coords + pts[2].coords) / 3.0);
+    let at_centroid = tripod_shares(&pts, &centroid).unwrap();
+    assert!(at_centroid.iter().all(|s| close(*s, 1.0 / 3.0, 1e-12)));
+    for (i, p) in pts.iter().enumerate() {
+        let s = tripod_shares(&pts, p).unwrap();
+        for (j, v) in s.iter().enumerate() {
+            assert!(close(*v, if i == j { 1.0 } else { 0.0 }, 1e-12), "{s:?}");
+        }
+    }
+    // Eq. (9) with the shares as forces gives the CoG back; outside, a share is negative.
+    let cog = Point2::new(0.66, -0.06);
+    let s = tripod_shares(&pts, &cog).unwrap();
+    assert!(close(s.iter().sum::<f64>(), 1.0, 1e-12));
+    let cop = centre_of_pressure(&pts, &s).unwrap();
+    assert!((cop - cog).norm() < 1e-12, "{cop}");
+    assert!(tripod_shares(&pts, &Point2::new(0.3, 0.0)).unwrap()[0] < 0.0);
+    // Three points on a line carry no weight; a NaN is refused.
+    let line = [
+        Point2::new(0.0, 0.0),
+        Point2::new(1.0, 1.0),
+        Point2::new(2.0, 2.0),
+    ];
+    assert!(tripod_shares(&line, &cog).is_err());
+    assert!(tripod_shares(&pts, &Point2::new(f64::NAN, 0.0)).is_err());
+    assert!(most_even_along(&pts, &Point2::new(0.6, f64::NAN), 0).is_err());
+    assert!(most_even_along(&pts, &cog, 2).is_err());
+}
+
+#[test]
+fn most_even_along_an_axis_is_the_least_worst_deviation() {
+    let pts = [
+        Point2::new(0.857, -0.197),
+        Point2::new(0.595, 0.161),
+        Point2::new(0.543, -0.172),
+    ];
+    let centroid = Point2::from((pts[0].coords + pts[1].coords + pts[2].coords) / 3.0);
+    // With the other coordinate at the centroid's, the centroid's.
+    for axis in 0..2 {
+        let t = most_even_along(&pts, &Point2::new(0.7, -0.1), axis).unwrap();
+        let mut p = Point2::new(0.7, -0.1);
+        p[axis] = t;
+        let other = 1 - axis;
+        if (p[other] - centroid[other]).abs() < 1e-12 {
+            assert!(close(t, centroid[axis], 1e-9));
+        }
+    }
+    let at = most_even_along(&pts, &Point2::new(centroid.x, -0.1), 1).unwrap();
+    assert!(close(at, centroid.y, 1e-9), "{at}");
+    // Held 1 cm off the centroid in y (the hold stopped there by an abduction limit), no x
+    // on a fine grid does better than the one chosen, and it beats the centroid's x.
+    for off in [-0.01, 0.01] {
+        let cog = Point2::new(centroid.x, centroid.y + off);
+        let x = most_even_along(&pts, &cog, 0).unwrap();
+        let worst_at =
+            |x: f64| worst_deviation(&tripod_shares(&pts, &Point2::new(x, cog.y)).unwrap());
+        let best = worst_at(x);
+        for k in -400..=400 {
+            let g = centroid.x + k as f64 * 1e-4;
+            assert!(
+                best <= worst_at(g) + 1e-12,
+                "{off}: x {x} ({best}) against {g} ({})",
+                worst_at(g)
+            );
+        }
+        assert!(
+            best < worst_at(centroid.x) - 0.002,
+            "{off}: {best} against {}",
+            worst_at(centroid.x)
+        );
+    }
+}
+
 #[test]
 fn mos_is_negative_outside_and_hull_is_convex() {
     let pts = [
@@ -371,4 +459,46 @@ fn world_from_platform_is_roll_then_pitch() {
     let expected = nalgebra::Rotation3::from_euler_angles(0.3, 0.0, 0.0)
         * nalgebra::Rotation3::from_euler_angles(0.0, -0.2, 0.0);
     assert!((r.matrix() - expected.matrix()).norm() < 1e-14);
+}
+
+#[test]
+fn abduction_is_the_inverse_kinematics_angle_whatever_the_limits() {
+    let m = model();
+    for leg in LegId::ALL {
+        let g = m.leg(leg);
+        // Within the limits: θ1 of the inverse kinematics.
+        for (dy, dz) in [(0.0, 0.0), (0.05, 0.02), (-0.04, 0.1), (0.08, 0.15)] {
+            let a = g.ankle_in_platform(&g.nominal) + Vector3::new(0.0, dy, dz);
+            let Ok(sol) = g.inverse(&a, 0.0) else {
+                continue;
+            };
+            let q = g.abduction_rad(&a).unwrap();
+            assert!(
+                close(q, sol.angles[0], 1e-9),
+                "{leg}: {q} against {}",
+                sol.angles[0]
+            );
+        }
+        // Past the limit: the angle the inverse kinematics names in its refusal.
+        let side = if leg.is_right() { 1.0 } else { -1.0 };
+        let a = g.ankle_in_platform(&g.nominal) + Vector3::new(0.0, side * 0.2, 0.2);
+        match g.inverse(&a, 0.0) {
+            Err(IkError::JointLimit {
+                joint: 1,
+                angle_deg,
+                ..
+            }) => {
+                let q = g.abduction_rad(&a).unwrap().to_degrees();
+                assert!(close(q, angle_deg, 1e-9), "{leg}: {q} against {angle_deg}");
+                assert!(q.abs() > 45.0, "{leg}: {q}");
+            }
+            other => panic!("{leg}: {other:?}"),
+        }
+        // On the abduction axis: none.
+        let hip = g.hip_in_platform_m;
+        assert_eq!(
+            g.abduction_rad(&Point3::new(hip.x + 0.1, hip.y, hip.z)),
+            None
+        );
+    }
 }

@@ -118,7 +118,17 @@ fn main() {
                 }
             }
         }
+        let before = whole.metrics().min_mos_m;
         whole.observe(status.phase, status.lifted_leg, &truth);
+        let after = whole.metrics().min_mos_m;
+        if let Some(m) = after.filter(|m| *m < 0.02 && before != after) {
+            println!(
+                "  !! {:.3} {:?} {:?}: MoS {m:.4} m (ground truth), below 0.02 m",
+                s.header.sim_time_ns as f64 * 1e-9,
+                status.phase,
+                status.lifted_leg,
+            );
+        }
         ticks += 1;
         if truth.terrain_contacts != last_contacts {
             println!(

@@ -81,12 +81,10 @@ fn assert_climbed(c: &Config, run: &DirectRun, height: f64) {
     let mos = m.min_mos_m.unwrap();
     assert!(mos >= c.planner.min_mos_m, "{height} m: MoS {mos}");
     // The three support loads, once the chassis stands over the planned CoP: the issue asks
-    // for ±10% of equal shares. With the CoG hold and the sideways relief every phase holds
-    // ±10% at 0.04-0.12 m (6.6-8.6%); at 0.14-0.16 m the last leg's phase reaches 10.6-15.2%
-    // (two support legs on the step stand at their abduction limits, and the hold cannot
-    // follow the free leg sideways). This bound records where the tested heights stand.
+    // for ±10% of equal shares (the CoG hold, the sideways relief, and the rise with the
+    // shift that leaves the hold room at the abduction limits: 6.6-9.7% at 0.04-0.16 m).
     let imbalance = m.max_load_imbalance.unwrap();
-    assert!(imbalance <= 0.12, "{height} m: load imbalance {imbalance}");
+    assert!(imbalance <= 0.10, "{height} m: load imbalance {imbalance}");
     // No link but a wheel presses the terrain for more than 2% of the ticks (the chassis never
     // does: it would not stand on its wheels). The planner keeps the links of the legs below the
     // step `gait.edge_clearance_m` from its edge; the last rear leg's shank still touches it for
@@ -159,6 +157,14 @@ fn the_cog_hold_levels_the_support_loads() {
     // of gravity drifts with the free leg's travel by a centimetre or two either side of the
     // triangle's centroid.
     levels_the_loads(0.04, 250.0, |c| c.gait.cog_hold_gain_per_s = 0.0);
+}
+
+#[test]
+fn the_rise_with_the_shift_levels_the_last_rear_leg() {
+    // The 0.16 m climb with the abduction margin (the default) and without: without it the
+    // last rear leg's shift leaves two support legs folded on the step at their abduction
+    // limits, and the CoG hold cannot follow the free leg sideways as it lands.
+    levels_the_loads(0.16, 300.0, |c| c.planner.abduction_margin_deg = 0.0);
 }
 
 /// The same climb of `height` with the default configuration and with `turn_off` applied to

@@ -108,6 +108,8 @@ pub fn to_json(plan: &SupportPlan, knee_margin_deg: f64, solve_us: f64, plan_us:
             "socp_count": o.socp_count,
         },
         "chassis_shift_m": [plan.shift.shift_m.x, plan.shift.shift_m.y],
+        "chassis_rise_m": plan.shift.rise_m,
+        "abduction_margin_deg": plan.abduction_margin_deg,
         "chassis_shift_paper_m": [o.cop_m.x, o.cop_m.y],
         "max_push_n": plan.push.max_push_n,
         "climb_force_x_n": plan.climb_force_x_n,
@@ -210,6 +212,13 @@ fn write_report(
         s.norm(),
         o.d_pr_m
     )?;
+    if plan.shift.rise_m > 0.0 {
+        writeln!(
+            out,
+            "The chassis rises {:.3} m with the shift: every support leg's abduction ends {}° inside its limits.",
+            plan.shift.rise_m, plan.abduction_margin_deg
+        )?;
+    }
     writeln!(
         out,
         "Max free-leg push with locked wheels (μ = {}): {:.2} N; f_x,desired = {:.2} N.",

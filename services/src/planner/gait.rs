@@ -21,6 +21,7 @@ use nalgebra::{Point2, Point3, Vector2, Vector3};
 use hwlv_protocol as proto;
 use hwlv_protocol::Phase;
 use hwlv_sim::kinematics::{world_from_platform, JointAngles};
+use hwlv_sim::stability::most_even_along;
 use hwlv_sim::{Config, LegId, RobotModel, SupportPolygon};
 
 use super::support::{plan_support_with, SupportPlan};
@@ -29,6 +30,13 @@ use super::support::{plan_support_with, SupportPlan};
 fn free_leg_pressed(free: Option<LegId>) -> impl Fn(&proto::SensingState, f64) -> bool {
     move |s, f| free.is_some_and(|l| s.legs[l.index()].force_world_n[0] < -f)
 }
+
+/// How far, per metre of the chassis' motion, a move ([`GaitPlanner::trim_keeps_legs`]) may
+/// turn a support leg's abduction deeper into its margin, rad/m: the moves its abduction
+/// barely follows stay free. A leg folded on a 0.16 m step (ankle 9 cm below the hip, 14 cm
+/// out) turns by about 5 rad/m for a move across its plane, and by 0.14 rad/m for one along x
+/// of {W} with the chassis pitched by 2° (its depth changes by the pitch's sine).
+const ABDUCTION_CREEP_RAD_PER_M: f64 = 0.3;
 
 /// One phase change, for the run's log.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -666,7 +674,9 @@ impl GaitPlanner {
     /// CoG is there). The CoG is the planner's model at the angles the encoders read (by the
     /// ankles' forward kinematics), levelled by the IMU; no force enters. Per axis: against the
     /// offset, outside the deadband, within the speed and the total, and only where every
-    /// support leg keeps its reach and abduction margin.
+    /// support leg keeps its reach and abduction margin. Where that stops it along one axis,
+    /// along the other it aims where the largest deviation from equal loads is least
+    /// ([`most_even_along`]).
     fn cog_hold(&mut self, s: &proto::SensingState, support: &[LegId]) -> Vector2<f64> {
         let g = &self.config.gait;
         let mut v = Vector2::zeros();
@@ -676,17 +686,36 @@ impl GaitPlanner {
         let cog = self
             .model
             .centre_of_gravity_ground(&self.angles(s), s.roll_rad, s.pitch_rad);
-        let centroid = support
+        let feet: Vec<Point2<f64>> = support
             .iter()
             .map(|l| {
                 let a = s.legs[l.index()].ankle_world_m;
-                Vector2::new(a[0], a[1])
+                Point2::new(a[0], a[1])
             })
-            .sum::<Vector2<f64>>()
-            / support.len() as f64;
+            .collect();
+        let centroid = feet.iter().map(|p| p.coords).sum::<Vector2<f64>>() / feet.len() as f64;
+        let mut target = centroid;
+        // Where the legs stop the hold along one axis (a support leg at its abduction margin,
+        // or links near the edge), the CoG goes where along the other the largest deviation
+        // from equal loads is least, rather than to the centroid's coordinate.
+        let e = cog.xy().coords - centroid;
+        let blocked = |axis: usize| {
+            let mut dir = Vector2::zeros();
+            dir[axis] = -e[axis];
+            e[axis].abs() > g.cog_hold_deadband_m && !self.trim_keeps_legs(s, support, &dir)
+        };
+        let (bx, by) = (blocked(0), blocked(1));
+        if bx != by {
+            let free = usize::from(bx);
+            if let Ok(tripod) = <[Point2<f64>; 3]>::try_from(feet.as_slice()) {
+                if let Ok(t) = most_even_along(&tripod, &cog.xy(), free) {
+                    target[free] = t;
+                }
+            }
+        }
         let dt = self.config.sim.time_step_s;
         for axis in 0..2 {
-            let e = cog[axis] - centroid[axis];
+            let e = cog[axis] - target[axis];
             if e.abs() <= g.cog_hold_deadband_m {
                 continue;
             }
@@ -861,12 +890,21 @@ impl GaitPlanner {
                     .max(0.0)
             };
             let now = Self::ankle(s, *l);
-            match (leg.inverse(&now, 0.0), leg.inverse(&(now - d), 0.0)) {
-                (Ok(a), Ok(b)) => {
-                    let (a, b) = (into(a.angles[0]), into(b.angles[0]));
-                    b == 0.0 || b < a
+            let moved = now - d;
+            // In reach whatever the abduction (the angle is judged below): a leg at or past
+            // its end stop may still move away from it.
+            let in_reach = match leg.inverse(&moved, 0.0) {
+                Ok(_) => true,
+                Err(hwlv_sim::IkError::JointLimit { joint, .. }) => joint == 1,
+                Err(_) => false,
+            };
+            match (leg.abduction_rad(&now), leg.abduction_rad(&moved)) {
+                (Some(a), Some(b)) if in_reach => {
+                    let (a, b) = (into(a), into(b));
+                    // A leg inside the margin may move along it, not deeper (but for what a
+                    // move its abduction barely follows turns it).
+                    b == 0.0 || b <= a + ABDUCTION_CREEP_RAD_PER_M * g.trim_lookahead_m
                 }
-                (Err(_), Ok(b)) => into(b.angles[0]) == 0.0,
                 _ => false,
             }
         })
@@ -1121,8 +1159,13 @@ impl GaitPlanner {
             self.targets[l.index()] = Some(a + Vector3::new(dx, 0.0, 0.0));
             longest = longest.max(dx.abs());
         }
+        let rise = if plan.shift.rise_m > 0.0 {
+            format!(", rising {:.3} m", plan.shift.rise_m)
+        } else {
+            String::new()
+        };
         let note = format!(
-            "D_pr {:.4} m, MoS {:.4} m, shift ({:+.4}, {:+.4}) m, push limit {:.1} N",
+            "D_pr {:.4} m, MoS {:.4} m, shift ({:+.4}, {:+.4}) m{rise}, push limit {:.1} N",
             plan.optimised.d_pr_m,
             plan.optimised.mos_m,
             plan.shift.shift_m.x,
@@ -1276,7 +1319,10 @@ impl GaitPlanner {
         if mos < self.config.planner.min_mos_m + self.config.planner.lift_mos_margin_m {
             if self.pre_shifts < 2 {
                 self.pre_shifts += 1;
-                let step = 0.5 * (self.total_shift() - self.pre_shift_total);
+                // In the ground plane only: a rise waits for the lift (on four wheels it
+                // would stretch the free leg at the face, its shank towards the edge).
+                let mut step = 0.5 * (self.total_shift() - self.pre_shift_total);
+                step.z = 0.0;
                 self.pre_shift_total += step;
                 self.pre_shift_step = step;
                 self.pre_shift_until = Some(
@@ -1334,6 +1380,8 @@ impl GaitPlanner {
         }
         let shift = self.remaining_shift();
         self.until = self.now + self.motion_time(shift.norm(), self.config.gait.shift_speed_m_s);
+        // The free leg keeps its height over the ground while the chassis rises.
+        self.ground_z -= shift.z;
         self.cog_hold_m = Vector2::zeros();
         self.relief_force_n = [0.0; 4];
         self.relief_m = [0.0; 4];
@@ -1351,7 +1399,7 @@ impl GaitPlanner {
         } else {
             self.remaining_shift()
         };
-        let delta = [sign * shift.x, sign * shift.y, 0.0];
+        let delta = [sign * shift.x, sign * shift.y, sign * shift.z];
         std::array::from_fn(|i| {
             let l = LegId::ALL[i];
             if Some(l) == self.lifted && !with_lifted {
@@ -1372,17 +1420,17 @@ impl GaitPlanner {
         self.total_shift() - self.pre_shift_total
     }
 
-    /// The planned chassis shift.
+    /// The planned chassis shift, and its rise.
     fn total_shift(&self) -> Vector3<f64> {
-        let planned = self
+        let (planned, rise) = self
             .plan
             .as_ref()
-            .map(|p| p.shift.shift_m)
+            .map(|p| (p.shift.shift_m, p.shift.rise_m))
             .unwrap_or_default();
         Vector3::new(
             planned.x + self.cog_hold_m.x,
             planned.y + self.cog_hold_m.y,
-            0.0,
+            rise,
         )
     }
 

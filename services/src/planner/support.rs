@@ -59,15 +59,18 @@ pub fn x_bounds(
 /// the shift; the lifted leg keeps its angles. Solved by fixed-point iteration (the legs are
 /// light, so it contracts fast). A support leg that cannot reach its contact after the shift
 /// keeps its last reachable angles for the CoG and is listed in
-/// [`MassAwareShift::unreachable`].
+/// [`MassAwareShift::unreachable`], as is one whose abduction ends within
+/// `margins.abduction_rad` of its limits. The chassis rises by `rise_m` with the shift.
 pub fn mass_aware_shift(
     model: &RobotModel,
     lifted: LegId,
     ankles_in_platform: &[Point3<f64>; 4],
     angles_now: &[JointAngles; 4],
     target_cop: &Point2<f64>,
-    knee_margin_rad: f64,
+    margins: Margins,
+    rise_m: f64,
 ) -> Result<MassAwareShift, SupportError> {
+    let (knee_margin_rad, abduction_margin_rad) = (margins.knee_rad, margins.abduction_rad);
     let mut shift = target_cop.coords;
     let mut q = *angles_now;
     let mut last: Option<(f64, MassAwareShift)> = None;
@@ -75,9 +78,15 @@ pub fn mass_aware_shift(
     for iteration in 0..200 {
         let mut unreachable = Vec::new();
         for leg in LegId::ALL.into_iter().filter(|l| *l != lifted) {
-            let a = ankles_in_platform[leg.index()] - Vector3::new(shift.x, shift.y, 0.0);
+            let a = ankles_in_platform[leg.index()] - Vector3::new(shift.x, shift.y, rise_m);
             match model.leg(leg).inverse(&a, knee_margin_rad) {
-                Ok(sol) => q[leg.index()] = sol.angles,
+                Ok(sol) => {
+                    q[leg.index()] = sol.angles;
+                    if let Some(e) = abduction_within(model, leg, &sol.angles, abduction_margin_rad)
+                    {
+                        unreachable.push((leg, e));
+                    }
+                }
                 // A hair past the knee margin still holds: the leg stretched as far as it goes.
                 Err(e) if within_reach_tolerance(&e) => {
                     if let Some(sol) = model.leg(leg).inverse_or_nearest(&a, knee_margin_rad) {
@@ -98,6 +107,7 @@ pub fn mass_aware_shift(
         let error = target_cop.coords - (shift + cog.xy().coords);
         let result = MassAwareShift {
             shift_m: shift,
+            rise_m,
             angles: q,
             cog_in_platform_m: cog,
             unreachable,
@@ -120,11 +130,42 @@ pub fn mass_aware_shift(
     )))
 }
 
+/// How far from its singularity a support leg's knee, and from its limits its abduction, must
+/// end after the chassis shift, rad.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Margins {
+    pub knee_rad: f64,
+    pub abduction_rad: f64,
+}
+
+/// The abduction θ1 of `leg` at `angles` as a [`hwlv_sim::IkError::JointLimit`] of the limits
+/// narrowed by `margin_rad`, if it lies outside them.
+fn abduction_within(
+    model: &RobotModel,
+    leg: LegId,
+    angles: &JointAngles,
+    margin_rad: f64,
+) -> Option<hwlv_sim::IkError> {
+    let lim = model.leg(leg).limits[0];
+    let (lo, hi) = (lim.min_rad + margin_rad, lim.max_rad - margin_rad);
+    let q = angles[0];
+    (margin_rad > 0.0 && !(lo..=hi).contains(&q)).then(|| hwlv_sim::IkError::JointLimit {
+        leg,
+        joint: 1,
+        angle_deg: q.to_degrees(),
+        min_deg: lo.to_degrees(),
+        max_deg: hi.to_degrees(),
+    })
+}
+
 /// The result of [`mass_aware_shift`].
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MassAwareShift {
     /// Chassis displacement in the ground plane.
     pub shift_m: Vector2<f64>,
+    /// How far the chassis rises with the shift, on the three support legs (0 unless a support
+    /// leg would end within `planner.abduction_margin_deg` of its abduction limits).
+    pub rise_m: f64,
     /// Joint angles of all legs after the shift.
     pub angles: [JointAngles; 4],
     /// The CoG in the shifted {P}.
@@ -153,6 +194,9 @@ pub struct SupportPlan {
     pub push: PushLimit,
     /// `f_x,desired` to use: the configured value, capped by the safety factor times the limit.
     pub climb_force_x_n: f64,
+    /// How far inside their abduction limits the support legs end after the shift: the
+    /// configured `planner.abduction_margin_deg`, or 0 where no plan kept it.
+    pub abduction_margin_deg: f64,
 }
 
 /// Plans the support for lifting `lifted` from the posture `angles` (level chassis).
@@ -176,6 +220,14 @@ pub fn plan_support(
 /// [`plan_support`] with limits `(min, max)` on each leg's x in {P}: a support leg whose wheel
 /// is pressed against the step face must not be relocated into it, and one standing on the step
 /// must not roll back off its edge. Where a limit excludes the leg's current x, it stays.
+///
+/// In `kinematic` mode, where a support leg would end the shift within
+/// `planner.abduction_margin_deg` of its abduction limits (a leg folded high on the step
+/// abducts far for a sideways shift: the CoG hold would have no room to follow the free leg),
+/// the chassis rises with the shift, on the three legs, by the least (5 mm steps, up to
+/// `gait.max_raise_m`) that keeps every support leg that far inside (deeper, a leg abducts
+/// less for the same sideways offset) and in reach with the knee margin. Where no rise does,
+/// the plan keeps no abduction margin ([`SupportPlan::abduction_margin_deg`] is 0).
 pub fn plan_support_with(
     config: &Config,
     model: &RobotModel,
@@ -184,6 +236,82 @@ pub fn plan_support_with(
     angles: &[JointAngles; 4],
     x_limits_m: &[(f64, f64); 4],
 ) -> Result<SupportPlan, SupportError> {
+    let plan =
+        |keep: Keep| plan_keeping(config, model, lifted, bounds_mode, angles, x_limits_m, keep);
+    let margin_deg = match bounds_mode {
+        BoundsMode::Kinematic => config.planner.abduction_margin_deg,
+        BoundsMode::Paper => 0.0,
+    };
+    let level = plan(Keep {
+        abduction_margin_deg: 0.0,
+        rise_m: 0.0,
+    })?;
+    let margin = margin_deg.to_radians();
+    let kept = LegId::ALL
+        .into_iter()
+        .filter(|l| *l != lifted)
+        .all(|l| abduction_within(model, l, &level.shift.angles[l.index()], margin).is_none());
+    if margin_deg <= 0.0 || kept {
+        return Ok(SupportPlan {
+            abduction_margin_deg: margin_deg,
+            ..level
+        });
+    }
+    // The least rise that keeps the margin for the level plan's contacts and shift; the plan
+    // is made again at that rise (its shift moves by the legs' small change of mass).
+    const STEP_M: f64 = 0.005;
+    let knee = config.planner.knee_margin_deg.to_radians();
+    let ankles = std::array::from_fn(|i| model.legs[i].ankle_in_platform(&angles[i]));
+    let relocated = relocate(&ankles, &level.optimised);
+    let s = level.shift.shift_m;
+    let keeps_at = |rise: f64| {
+        LegId::ALL.into_iter().filter(|l| *l != lifted).all(|l| {
+            let a = relocated[l.index()] - Vector3::new(s.x, s.y, rise);
+            model
+                .leg(l)
+                .inverse(&a, knee)
+                .is_ok_and(|sol| abduction_within(model, l, &sol.angles, margin).is_none())
+        })
+    };
+    let steps = (config.gait.max_raise_m / STEP_M + 1e-9).floor() as u32;
+    // From the least rise the level plan's shift needs, up: the plan made again at a rise
+    // shifts a little differently, and may need the next.
+    let first = (1..=steps).find(|k| keeps_at(*k as f64 * STEP_M));
+    let risen = first.into_iter().flat_map(|k| k..=steps).find_map(|k| {
+        plan(Keep {
+            abduction_margin_deg: margin_deg,
+            rise_m: k as f64 * STEP_M,
+        })
+        .ok()
+    });
+    Ok(risen.unwrap_or(SupportPlan {
+        abduction_margin_deg: 0.0,
+        ..level
+    }))
+}
+
+/// What [`plan_keeping`] keeps: every support leg's abduction `abduction_margin_deg` inside
+/// its limits after the shift, the chassis rising by `rise_m` with it.
+#[derive(Clone, Copy, Debug)]
+struct Keep {
+    abduction_margin_deg: f64,
+    rise_m: f64,
+}
+
+/// [`plan_support_with`] at one rise and abduction margin.
+fn plan_keeping(
+    config: &Config,
+    model: &RobotModel,
+    lifted: LegId,
+    bounds_mode: BoundsMode,
+    angles: &[JointAngles; 4],
+    x_limits_m: &[(f64, f64); 4],
+    keep: Keep,
+) -> Result<SupportPlan, SupportError> {
+    let Keep {
+        abduction_margin_deg,
+        rise_m,
+    } = keep;
     let margin = config.planner.knee_margin_deg.to_radians();
     let ankles: [Point3<f64>; 4] =
         std::array::from_fn(|i| model.legs[i].ankle_in_platform(&angles[i]));
@@ -229,7 +357,11 @@ pub fn plan_support_with(
             &relocate(&ankles, opt),
             angles,
             &opt.cop_m,
-            hold_margin,
+            Margins {
+                knee_rad: hold_margin,
+                abduction_rad: abduction_margin_deg.to_radians(),
+            },
+            rise_m,
         )
     };
     let mut shift = shift_for(&optimised)?;
@@ -244,7 +376,7 @@ pub fn plan_support_with(
                 model,
                 &ankles,
                 &problem.x_bounds_m,
-                &shift.shift_m,
+                &Vector3::new(shift.shift_m.x, shift.shift_m.y, rise_m),
                 margin,
                 lifted,
             )?;
@@ -257,8 +389,13 @@ pub fn plan_support_with(
         }
     }
     if let Some((leg, e)) = shift.unreachable.first() {
+        let kept = if abduction_margin_deg > 0.0 {
+            format!(", {abduction_margin_deg}° inside its abduction limits")
+        } else {
+            String::new()
+        };
         return Err(SupportError::Shift(format!(
-            "{leg} cannot hold its contact once the chassis has moved ({e})"
+            "{leg} cannot hold its contact{kept} once the chassis has moved ({e})"
         )));
     }
     let bounds = problem.x_bounds_m;
@@ -267,7 +404,7 @@ pub fn plan_support_with(
     // Push limit in the shifted frame: contacts on the ground plane, the free wheel at axle
     // height against the step face ahead of it.
     let ground_z = -model.wheel_radius_m;
-    let s = Vector3::new(shift.shift_m.x, shift.shift_m.y, 0.0);
+    let s = Vector3::new(shift.shift_m.x, shift.shift_m.y, shift.rise_m);
     let support_legs: Vec<LegId> = LegId::ALL.into_iter().filter(|l| *l != lifted).collect();
     let support_points = std::array::from_fn(|k| {
         let a = relocated[support_legs[k].index()] - s;
@@ -300,6 +437,7 @@ pub fn plan_support_with(
         push_problem,
         push,
         climb_force_x_n,
+        abduction_margin_deg,
     })
 }
 
@@ -332,20 +470,20 @@ fn within_reach_tolerance(e: &hwlv_sim::IkError) -> bool {
 }
 
 /// `bounds` intersected with the x range each support leg reaches once the chassis has moved by
-/// `shift` (expressed in the unshifted {P}, where the contacts are). The bounds only shrink, so
-/// the iteration that uses them ends.
+/// `shift` (and risen by its z; expressed in the unshifted {P}, where the contacts are). The
+/// bounds only shrink, so the iteration that uses them ends.
 fn shift_aware_bounds(
     model: &RobotModel,
     ankles: &[Point3<f64>; 4],
     bounds: &[(f64, f64); 4],
-    shift: &Vector2<f64>,
+    shift: &Vector3<f64>,
     knee_margin_rad: f64,
     lifted: LegId,
 ) -> Result<[(f64, f64); 4], SupportError> {
     let mut out = *bounds;
     for leg in LegId::ALL.into_iter().filter(|l| *l != lifted) {
         let a = ankles[leg.index()];
-        let shifted = Point3::new(a.x - shift.x, a.y - shift.y, a.z);
+        let shifted = Point3::new(a.x - shift.x, a.y - shift.y, a.z - shift.z);
         let (lo, hi) = model
             .leg(leg)
             .reachable_x_range(&shifted, knee_margin_rad)
