@@ -454,4 +454,27 @@ fn the_chassis_rises_with_the_shift_to_keep_the_abduction_margin() {
     .unwrap();
     assert_eq!(nominal.shift.rise_m, 0.0);
     assert!(least_abduction_room_deg(&m, &nominal) >= c.planner.abduction_margin_deg);
+    // The feasibility check without the rise's search agrees with the plan, either way (a
+    // 50° knee margin makes every plan fail).
+    let mut stiff = c.clone();
+    stiff.planner.knee_margin_deg = 50.0;
+    let free = [(f64::NEG_INFINITY, f64::INFINITY); 4];
+    for cfg in [&c, &off, &low, &stiff] {
+        for (posture, lift) in [(angles, LegId::Leg4), (m.nominal_angles(), LegId::Leg1)] {
+            let m = RobotModel::from_config(cfg);
+            let k = BoundsMode::Kinematic;
+            let full = hwlv_services::planner::plan_support_with(cfg, &m, lift, k, &posture, &free);
+            let feasible =
+                hwlv_services::planner::plan_support_feasible(cfg, &m, lift, k, &posture, &free);
+            assert_eq!(feasible, full.is_ok(), "{lift}: {full:?}");
+        }
+    }
+    assert!(!hwlv_services::planner::plan_support_feasible(
+        &stiff,
+        &m,
+        LegId::Leg1,
+        BoundsMode::Kinematic,
+        &m.nominal_angles(),
+        &free
+    ));
 }

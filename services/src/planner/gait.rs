@@ -24,7 +24,7 @@ use hwlv_sim::kinematics::{world_from_platform, JointAngles};
 use hwlv_sim::stability::most_even_along;
 use hwlv_sim::{Config, LegId, RobotModel, SupportPolygon};
 
-use super::support::{plan_support_with, SupportPlan};
+use super::support::{plan_support_feasible, plan_support_with, SupportPlan};
 
 /// The relaxation test "the free leg still presses the face": its sensed F_x below `−f`.
 fn free_leg_pressed(free: Option<LegId>) -> impl Fn(&proto::SensingState, f64) -> bool {
@@ -422,7 +422,7 @@ impl GaitPlanner {
         ankles: &[Point3<f64>; 4],
         limits: &[(f64, f64); 4],
     ) -> bool {
-        plan_support_with(
+        plan_support_feasible(
             &self.config,
             &self.model,
             leg,
@@ -430,7 +430,6 @@ impl GaitPlanner {
             &self.angles_at(ankles),
             limits,
         )
-        .is_ok()
     }
 
     /// The leg's load: its sensed F_z in {W} plus what the sensor reads of the weight hanging

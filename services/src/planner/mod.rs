@@ -11,6 +11,6 @@ pub use friction::{max_push, PushError, PushLimit, PushProblem};
 pub use gait::{GaitPlanner, PhaseEvent};
 pub use redistribution::{optimise, Redistribution, RedistributionError, RedistributionProblem};
 pub use support::{
-    mass_aware_shift, plan_support, plan_support_with, x_bounds, Margins, MassAwareShift,
-    SupportError, SupportPlan,
+    mass_aware_shift, plan_support, plan_support_feasible, plan_support_with, x_bounds, Margins,
+    MassAwareShift, SupportError, SupportPlan,
 };

@@ -290,6 +290,33 @@ pub fn plan_support_with(
     }))
 }
 
+/// Whether [`plan_support_with`] succeeds, without the search for a rise: it succeeds exactly
+/// when the level plan does (where no rise keeps the abduction margin it falls back to that),
+/// at a quarter of the cost where a rise is searched for.
+pub fn plan_support_feasible(
+    config: &Config,
+    model: &RobotModel,
+    lifted: LegId,
+    bounds_mode: BoundsMode,
+    angles: &[JointAngles; 4],
+    x_limits_m: &[(f64, f64); 4],
+) -> bool {
+    let level = Keep {
+        abduction_margin_deg: 0.0,
+        rise_m: 0.0,
+    };
+    plan_keeping(
+        config,
+        model,
+        lifted,
+        bounds_mode,
+        angles,
+        x_limits_m,
+        level,
+    )
+    .is_ok()
+}
+
 /// What [`plan_keeping`] keeps: every support leg's abduction `abduction_margin_deg` inside
 /// its limits after the shift, the chassis rising by `rise_m` with it.
 #[derive(Clone, Copy, Debug)]
