@@ -39,6 +39,14 @@ impl JointLimits {
     pub fn contains(&self, angle_rad: f64) -> bool {
         angle_rad >= self.min_rad - 1e-12 && angle_rad <= self.max_rad + 1e-12
     }
+
+    /// How far `angle_rad` lies within `margin_rad` of either limit (or past it), rad; 0 where
+    /// it keeps the margin.
+    pub fn into_margin(&self, angle_rad: f64, margin_rad: f64) -> f64 {
+        (self.min_rad + margin_rad - angle_rad)
+            .max(angle_rad - (self.max_rad - margin_rad))
+            .max(0.0)
+    }
 }
 
 /// Why an ankle target has no inverse-kinematics solution.

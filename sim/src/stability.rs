@@ -154,16 +154,19 @@ pub fn tripod_shares(
     if !cog.coords.iter().all(|c| c.is_finite()) {
         return Err(StabilityError::NotFinite);
     }
-    let (g, base) = tripod_share_map(points)?;
-    let d = cog - points[0];
-    Ok(std::array::from_fn(|i| base[i] + g[i].dot(&d)))
+    let g = tripod_share_gradients(points)?;
+    Ok(shares_from(&g, points, cog))
 }
 
-/// The affine map of [`tripod_shares`]: each share's gradient in the CoG, and the shares with
-/// the CoG at `points[0]`.
-fn tripod_share_map(
-    points: &[Point2<f64>; 3],
-) -> Result<([Vector2<f64>; 3], [f64; 3]), StabilityError> {
+/// The shares at `cog` from their gradients `g`: (1, 0, 0) at `points[0]`, affine in the CoG.
+fn shares_from(g: &[Vector2<f64>; 3], points: &[Point2<f64>; 3], cog: &Point2<f64>) -> [f64; 3] {
+    const AT_FIRST: [f64; 3] = [1.0, 0.0, 0.0];
+    let d = cog - points[0];
+    std::array::from_fn(|i| AT_FIRST[i] + g[i].dot(&d))
+}
+
+/// Each share of [`tripod_shares`]' gradient in the CoG, 1/m.
+fn tripod_share_gradients(points: &[Point2<f64>; 3]) -> Result<[Vector2<f64>; 3], StabilityError> {
     if points
         .iter()
         .any(|p| !p.coords.iter().all(|c| c.is_finite()))
@@ -184,7 +187,7 @@ fn tripod_share_map(
         let e = q - p;
         Vector2::new(-e.y, e.x) / twice_area
     });
-    Ok((g, [1.0, 0.0, 0.0]))
+    Ok(g)
 }
 
 /// Where along `axis` (0: x, 1: y) a tripod's CoG, its other coordinate held at `cog`'s, puts
@@ -199,8 +202,11 @@ pub fn most_even_along(
     if axis > 1 {
         return Err(StabilityError::Axis(axis));
     }
-    let shares = tripod_shares(points, cog)?;
-    let (g, _) = tripod_share_map(points)?;
+    if !cog.coords.iter().all(|c| c.is_finite()) {
+        return Err(StabilityError::NotFinite);
+    }
+    let g = tripod_share_gradients(points)?;
+    let shares = shares_from(&g, points, cog);
     // Deviation i at cog + t along the axis: a_i + b_i t.
     let a: [f64; 3] = std::array::from_fn(|i| shares[i] - 1.0 / 3.0);
     let b: [f64; 3] = std::array::from_fn(|i| g[i][axis]);

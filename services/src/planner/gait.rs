@@ -883,11 +883,7 @@ impl GaitPlanner {
             let leg = self.model.leg(*l);
             let lim = leg.limits[0];
             // How far inside the margin an abduction angle is (0 outside it).
-            let into = |q: f64| {
-                (lim.min_rad + margin - q)
-                    .max(q - (lim.max_rad - margin))
-                    .max(0.0)
-            };
+            let into = |q: f64| lim.into_margin(q, margin);
             let now = Self::ankle(s, *l);
             let moved = now - d;
             // In reach whatever the abduction (the angle is judged below): a leg at or past

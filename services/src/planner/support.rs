@@ -147,14 +147,15 @@ fn abduction_within(
     margin_rad: f64,
 ) -> Option<hwlv_sim::IkError> {
     let lim = model.leg(leg).limits[0];
-    let (lo, hi) = (lim.min_rad + margin_rad, lim.max_rad - margin_rad);
     let q = angles[0];
-    (margin_rad > 0.0 && !(lo..=hi).contains(&q)).then(|| hwlv_sim::IkError::JointLimit {
-        leg,
-        joint: 1,
-        angle_deg: q.to_degrees(),
-        min_deg: lo.to_degrees(),
-        max_deg: hi.to_degrees(),
+    (margin_rad > 0.0 && lim.into_margin(q, margin_rad) > 0.0).then(|| {
+        hwlv_sim::IkError::JointLimit {
+            leg,
+            joint: 1,
+            angle_deg: q.to_degrees(),
+            min_deg: (lim.min_rad + margin_rad).to_degrees(),
+            max_deg: (lim.max_rad - margin_rad).to_degrees(),
+        }
     })
 }
 
