@@ -894,33 +894,45 @@ async fn robots_on_one_network(
         };
         runs.push((c, sessions));
     }
+    // One robot that cannot run stops the others: the figures of the rest would not be the
+    // figures of N robots.
+    let stop = Interrupt::new();
     let handles: Vec<_> = runs
         .into_iter()
         .map(|(c, sessions)| {
+            let stop = stop.clone();
             tokio::spawn(async move {
                 let terrain = hwlv_sim::Terrain::step_ahead(&c, 0.12, 0.3);
-                run_robot(
-                    sessions,
-                    &c,
-                    &terrain,
-                    seconds,
-                    clock,
-                    &Interrupt::new(),
-                    &None,
-                )
-                .await
+                let run = run_robot(sessions, &c, &terrain, seconds, clock, &stop, &None).await;
+                if run.is_err() {
+                    stop.trigger();
+                }
+                run.map_err(|e| e.context(format!("robot {}", c.robot.id)))
             })
         })
         .collect();
     let mut reports = Vec::with_capacity(n);
+    let mut first_error = None;
     for h in handles {
-        reports.push(h.await??.0);
+        match h.await {
+            Ok(Ok((report, ..))) => reports.push(report),
+            Ok(Err(e)) => {
+                first_error.get_or_insert(e);
+            }
+            Err(e) => {
+                stop.trigger();
+                first_error.get_or_insert(anyhow::anyhow!("a robot's task failed: {e}"));
+            }
+        }
     }
     router
         .close()
         .await
         .map_err(|e| anyhow::anyhow!("closing the router: {e}"))?;
-    Ok(reports)
+    match first_error {
+        Some(e) => Err(e),
+        None => Ok(reports),
+    }
 }
 
 /// 1, 2, 4, 8 … robots on one zenoh network (`counts`), `lockstep_s` of sim time each in

@@ -2,7 +2,7 @@
 //! (the same cores and the same sequence as over zenoh in lockstep, without the transport), on
 //! as many threads as the machine has cores, and judged on ground truth.
 
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Mutex;
 use std::time::Instant;
 
@@ -104,9 +104,15 @@ pub fn sweep(
 ) -> anyhow::Result<Vec<SweepRow>> {
     let next = AtomicUsize::new(0);
     let finished = AtomicUsize::new(0);
+    // A climb that could not run (not one that failed: that is a row) ends the sweep: the
+    // workers take no further height, and the error is returned once the running ones end.
+    let stop = AtomicBool::new(false);
     let rows: Mutex<Vec<Option<anyhow::Result<SweepRow>>>> =
         Mutex::new((0..heights.len()).map(|_| None).collect());
     let worker = || loop {
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
         let i = next.fetch_add(1, Ordering::Relaxed);
         let Some(&h) = heights.get(i) else { break };
         let terrain = Terrain::step_ahead(config, h, distance_m);
@@ -114,12 +120,13 @@ pub fn sweep(
         // 10 s on after the end: what the robot holds after it must hold.
         let row = run_direct(config, &terrain, seconds, 10.0)
             .map(|run| SweepRow::from_report(h, &run.report, t0.elapsed().as_secs_f64()));
-        if let Ok(r) = &row {
-            done(
+        match &row {
+            Ok(r) => done(
                 r,
                 finished.fetch_add(1, Ordering::Relaxed) + 1,
                 heights.len(),
-            );
+            ),
+            Err(_) => stop.store(true, Ordering::Relaxed),
         }
         if let Ok(mut rows) = rows.lock() {
             rows[i] = Some(row);
@@ -133,11 +140,20 @@ pub fn sweep(
     let rows = rows
         .into_inner()
         .map_err(|_| anyhow::anyhow!("a sweep worker panicked"))?;
+    // The first climb that could not run names the error; heights left untaken after it are
+    // not errors of their own.
+    if let Some((e, h)) = rows
+        .iter()
+        .zip(heights)
+        .find_map(|(r, h)| r.as_ref().and_then(|r| r.as_ref().err()).map(|e| (e, h)))
+    {
+        return Err(anyhow::anyhow!("the {h} m climb: {e:#}"));
+    }
     rows.into_iter()
         .zip(heights)
         .map(|(r, h)| {
-            r.unwrap_or_else(|| Err(anyhow::anyhow!("the {h} m climb did not run")))
-                .map_err(|e| e.context(format!("the {h} m climb")))
+            r.and_then(Result::ok)
+                .ok_or_else(|| anyhow::anyhow!("the {h} m climb did not run"))
         })
         .collect()
 }
@@ -154,6 +170,20 @@ pub fn highest_climbed(rows: &[SweepRow]) -> Option<f64> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_climb_that_cannot_run_fails_the_sweep_naming_its_height() {
+        let mut config = Config::default();
+        config.robot.id = "not/one/chunk".into();
+        let calls = AtomicUsize::new(0);
+        let e = sweep(&config, &[0.04, 0.08, 0.12], 0.3, 5.0, 1, &|_, _, _| {
+            calls.fetch_add(1, Ordering::Relaxed);
+        })
+        .unwrap_err();
+        let e = format!("{e:#}");
+        assert!(e.contains("the 0.04 m climb") && e.contains("robot"), "{e}");
+        assert_eq!(calls.load(Ordering::Relaxed), 0, "no row was reported done");
+    }
 
     #[test]
     fn heights_from_to_step_and_what_is_wrong_with_them() {
