@@ -67,8 +67,12 @@ fn main() {
     let mut pairing = CommandPairing::default();
     let mut delay = TargetDelay::default();
     let mut linger = (10.0 / dt).round() as u64;
+    // The least room any support leg's abduction (encoder) kept to its limits while a leg was
+    // lifted, deg, with when and which.
+    let mut least_room: Option<(f64, f64, LegId)> = None;
     for _ in 0..(seconds / dt) as u64 {
-        let s = sensing.step(&plant.sensors());
+        let readings = plant.sensors();
+        let s = sensing.step(&readings);
         let (cmds, status) = planner.step(&s);
         pairing.push_state(s);
         pairing.push_commands(cmds);
@@ -78,6 +82,16 @@ fn main() {
         plant.step();
         let truth = plant.truth();
         observer.observe(status.phase, status.lifted_leg, &truth);
+        if let Some(free) = status.lifted_leg {
+            for l in LegId::ALL.into_iter().filter(|l| *l != free) {
+                let lim = plant.model().leg(l).limits[0];
+                let q = readings.legs[l.index()].joint_angles_rad[0];
+                let room = (q - lim.min_rad).min(lim.max_rad - q).to_degrees();
+                if least_room.is_none_or(|(r, ..)| room < r) {
+                    least_room = Some((room, s.header.sim_time_ns as f64 * 1e-9, l));
+                }
+            }
+        }
         // Each judged tick's load deviation, by lifted leg and phase (for percentiles).
         if let Some(free) = status.lifted_leg {
             let judged = matches!(
@@ -434,6 +448,11 @@ fn main() {
             q(0.9),
             q(0.99),
             q(1.0)
+        );
+    }
+    if let Some((room, t, l)) = least_room {
+        println!(
+            "least abduction room of a support leg on three legs: {room:.2}° ({l} at {t:.3} s)"
         );
     }
     println!(

@@ -82,7 +82,8 @@ fn assert_climbed(c: &Config, run: &DirectRun, height: f64) {
     assert!(mos >= c.planner.min_mos_m, "{height} m: MoS {mos}");
     // The three support loads, once the chassis stands over the planned CoP: the issue asks
     // for ±10% of equal shares (the CoG hold, the sideways relief, and the rise with the
-    // shift that leaves the hold room at the abduction limits: 6.6-9.7% at 0.04-0.16 m).
+    // shift that leaves the hold room at the abduction limits: 6.6-8.6% at 0.04-0.16 m, 9.2% at
+    // 0.16 m from 0.5 m).
     let imbalance = m.max_load_imbalance.unwrap();
     assert!(imbalance <= 0.10, "{height} m: load imbalance {imbalance}");
     // No link but a wheel presses the terrain for more than 2% of the ticks (the chassis never
@@ -140,6 +141,16 @@ fn all_four_legs_climb_an_unknown_step_of_0_12_m_from_another_distance() {
     let c = Config::default();
     let run = climb(&c, 0.12, 0.5, 250.0);
     assert_climbed(&c, &run, 0.12);
+}
+
+#[test]
+fn all_four_legs_climb_an_unknown_step_of_0_16_m_from_another_distance() {
+    // From 0.5 m the first front leg climbs with the robot yawed 4.6°, and the second front
+    // leg's phase leaves the leg on the step 0.6° from its abduction stop after the shift: the
+    // CoG hold has least room here (9.2%; 10.0% with gait.trim_abduction_margin_deg = 3).
+    let c = Config::default();
+    let run = climb(&c, 0.16, 0.5, 300.0);
+    assert_climbed(&c, &run, 0.16);
 }
 
 #[test]
