@@ -91,9 +91,7 @@ fn main() {
                     least_room = Some((room, s.header.sim_time_ns as f64 * 1e-9, l));
                 }
             }
-        }
-        // Each judged tick's load deviation, by lifted leg and phase (for percentiles).
-        if let Some(free) = status.lifted_leg {
+            // Each judged tick's load deviation, by lifted leg and phase (for percentiles).
             let judged = matches!(
                 status.phase,
                 hwlv_protocol::Phase::Climbing
