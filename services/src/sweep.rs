@@ -140,20 +140,13 @@ pub fn sweep(
     let rows = rows
         .into_inner()
         .map_err(|_| anyhow::anyhow!("a sweep worker panicked"))?;
-    // The first climb that could not run names the error; heights left untaken after it are
-    // not errors of their own.
-    if let Some((e, h)) = rows
-        .iter()
-        .zip(heights)
-        .find_map(|(r, h)| r.as_ref().and_then(|r| r.as_ref().err()).map(|e| (e, h)))
-    {
-        return Err(anyhow::anyhow!("the {h} m climb: {e:#}"));
-    }
+    // Heights are taken in order, so those left untaken after an error all come after it: the
+    // first error in order is the one returned.
     rows.into_iter()
         .zip(heights)
         .map(|(r, h)| {
-            r.and_then(Result::ok)
-                .ok_or_else(|| anyhow::anyhow!("the {h} m climb did not run"))
+            r.unwrap_or_else(|| Err(anyhow::anyhow!("the {h} m climb did not run")))
+                .map_err(|e| e.context(format!("the {h} m climb")))
         })
         .collect()
 }
