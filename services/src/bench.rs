@@ -619,7 +619,7 @@ pub fn run(config: &Config, args: &BenchArgs, out: &mut dyn Write) -> Result<(),
 ///   control rate: the transport's limit;
 /// - the services' compute on that path (sensing's step and leg control's step), per tick.
 pub fn latency_cases(config: &Config, seconds: f64) -> Result<Vec<CaseResult>, CliError> {
-    use crate::distributed::{run_in_process, Clock, Interrupt};
+    use crate::distributed::{run_in_process, Clock, InProcess, Interrupt};
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -628,8 +628,7 @@ pub fn latency_cases(config: &Config, seconds: f64) -> Result<Vec<CaseResult>, C
     let (report, _) = rt.block_on(run_in_process(
         config,
         &terrain,
-        seconds,
-        Clock::Realtime,
+        InProcess::new(seconds, Clock::Realtime),
         None,
         &Interrupt::new(),
         &None,
@@ -703,7 +702,7 @@ fn loop_payload_sizes(config: &Config) -> Result<[usize; 3], CliError> {
 /// forwarding on receipt, express, as the services publish), one every `period_s`, µs.
 async fn relay_ring(sizes: [usize; 3], trips: usize, period_s: f64) -> anyhow::Result<Vec<f64>> {
     use zenoh::qos::CongestionControl;
-    let sessions = crate::net::open_loopback_mesh(3).await?;
+    let sessions = crate::net::open_loopback_mesh(3, Default::default()).await?;
     let key = |i: usize| format!("hwlv/bench/ring/{i}");
     let declare = |s: &zenoh::Session, k: String| {
         let s = s.clone();
@@ -1045,7 +1044,7 @@ pub struct LoopRow {
 /// zenoh in one process (four sessions on a loopback mesh), and each service its own process
 /// (`hwlv service`, this binary, on loopback endpoints, with this configuration).
 pub fn loop_cases(config: &Config, seconds: f64) -> Result<Vec<LoopRow>, CliError> {
-    use crate::distributed::{run_direct, run_in_process, Clock, Interrupt};
+    use crate::distributed::{run_direct, run_in_process, Clock, InProcess, Interrupt};
     let height = 0.16;
     let terrain = hwlv_sim::Terrain::step_ahead(config, height, 0.3);
     let mut rows = Vec::new();
@@ -1072,8 +1071,7 @@ pub fn loop_cases(config: &Config, seconds: f64) -> Result<Vec<LoopRow>, CliErro
     let (p, _) = rt.block_on(run_in_process(
         config,
         &terrain,
-        seconds,
-        lockstep,
+        InProcess::new(seconds, lockstep),
         None,
         &Interrupt::new(),
         &None,

@@ -25,7 +25,7 @@ use crate::inbox::{Inbox, InboxCounts, Received};
 use crate::leg_control::{BarrierJoin, CommandPairing, LegControl, StateClock};
 use crate::logger::{Logger, LoggerCounts};
 use crate::metrics::{ClimbMetrics, ClimbObserver};
-use crate::net::open_loopback_mesh;
+use crate::net::{open_loopback_mesh, MeshLink};
 use crate::planner::GaitPlanner;
 use crate::sensing::Sensing;
 
@@ -1167,21 +1167,42 @@ impl OutageLog {
     }
 }
 
-/// Runs the services over zenoh in one process, each with its own session (peer to peer on
-/// loopback), until the planner finishes or `seconds` of sim time pass, at the pace of `clock`:
-/// five services, or four when `logger` is `None` (the plant then starts without a recorder
-/// after [`RECORDER_WAIT`]). Returns the run and what the logger counted (nothing without one).
+/// How long an in-process run goes, at whose pace, and over which link.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct InProcess {
+    /// Sim time at most (the planner may finish before).
+    pub seconds: f64,
+    pub clock: Clock,
+    /// The link between the sessions.
+    pub link: MeshLink,
+}
+
+impl InProcess {
+    /// `seconds` at the pace of `clock`, on the default link.
+    pub fn new(seconds: f64, clock: Clock) -> InProcess {
+        InProcess {
+            seconds,
+            clock,
+            link: MeshLink::default(),
+        }
+    }
+}
+
+/// Runs the services over zenoh in one process, each with its own session (peer to peer on a
+/// mesh of `run.link`), until the planner finishes or `run.seconds` of sim time pass, at the
+/// pace of `run.clock`: five services, or four when `logger` is `None` (the plant then starts
+/// without a recorder after [`RECORDER_WAIT`]). Returns the run and what the logger counted
+/// (nothing without one).
 pub async fn run_in_process(
     config: &Config,
     terrain: &Terrain,
-    seconds: f64,
-    clock: Clock,
+    run: InProcess,
     logger: Option<Logger>,
     interrupt: &Interrupt,
     faults: &FaultLayer,
 ) -> anyhow::Result<(RunReport, LoggerCounts)> {
     let n = if logger.is_some() { 5 } else { 4 };
-    let mut sessions = open_loopback_mesh(n).await?;
+    let mut sessions = open_loopback_mesh(n, run.link).await?;
     let logger = match logger {
         Some(l) => sessions.pop().map(|s| (s, l)),
         None => None,
@@ -1195,7 +1216,16 @@ pub async fn run_in_process(
         control,
         logger,
     };
-    run_robot(sessions, config, terrain, seconds, clock, interrupt, faults).await
+    run_robot(
+        sessions,
+        config,
+        terrain,
+        run.seconds,
+        run.clock,
+        interrupt,
+        faults,
+    )
+    .await
 }
 
 /// The sessions of one robot's services (each its own), on whatever network joins them.

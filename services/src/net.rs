@@ -101,17 +101,34 @@ pub fn free_loopback_port() -> anyhow::Result<u16> {
     Ok(l.local_addr()?.port())
 }
 
-/// Endpoints for `n` sessions in one process: each listens on its own loopback port and
-/// connects to every session before it, so every pair shares one link.
-pub fn loopback_mesh(n: usize) -> anyhow::Result<Vec<zenoh::Config>> {
-    let ports = (0..n)
-        .map(|_| free_loopback_port())
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    let endpoint = |p: u16| format!("tcp/127.0.0.1:{p}");
+/// The link between the sessions of one process ([`loopback_mesh`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum MeshLink {
+    /// A Unix socket per session in the temporary directory: no TCP stack on the way
+    /// (BENCHMARKS.md, "Unix sockets for the in-process mesh").
+    #[default]
+    Unix,
+    /// A TCP port per session on loopback, as separate processes on one host link by default.
+    Tcp,
+}
+
+/// Endpoints for `n` sessions in one process: each listens on its own endpoint (a free loopback
+/// port, or a Unix socket of its own) and connects to every session before it, so every pair
+/// shares one link.
+pub fn loopback_mesh(n: usize, link: MeshLink) -> anyhow::Result<Vec<zenoh::Config>> {
+    let endpoints = match link {
+        MeshLink::Tcp => (0..n)
+            .map(|_| Ok(format!("tcp/127.0.0.1:{}", free_loopback_port()?)))
+            .collect::<anyhow::Result<Vec<_>>>()?,
+        MeshLink::Unix => unix_socket_paths(&std::env::temp_dir(), n)?
+            .into_iter()
+            .map(|p| format!("unixsock-stream/{p}"))
+            .collect(),
+    };
     (0..n)
         .map(|i| {
-            let listen = vec![endpoint(ports[i])];
-            let connect: Vec<String> = ports[..i].iter().map(|p| endpoint(*p)).collect();
+            let listen = vec![endpoints[i].clone()];
+            let connect = endpoints[..i].to_vec();
             let mut c = peer_config(&listen, &connect)?;
             // Every pair already has its link, so gossip is off: with it on, peers that learn
             // of each other dial a second link while the mesh starts, and about 1 start in 12
@@ -124,15 +141,38 @@ pub fn loopback_mesh(n: usize) -> anyhow::Result<Vec<zenoh::Config>> {
         .collect()
 }
 
-/// Opens `n` sessions on a [`loopback_mesh`]. The ports are picked free, then released before
+/// `n` socket paths in `dir`, unique to this process and call. Zenoh removes each (and its
+/// `.lock` file) when its session closes, and takes over one a dead process left.
+fn unix_socket_paths(dir: &std::path::Path, n: usize) -> anyhow::Result<Vec<String>> {
+    static MESHES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let mesh = MESHES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    (0..n)
+        .map(|i| {
+            let p = dir.join(format!("hwlv-{}-{mesh}-{i}.sock", std::process::id()));
+            let s = p
+                .to_str()
+                .ok_or_else(|| anyhow!("socket path {} is not UTF-8 (TMPDIR)", p.display()))?;
+            // sun_path holds 108 bytes with its terminating NUL.
+            if s.len() > 107 {
+                return Err(anyhow!(
+                    "socket path {s} is longer than a Unix socket allows (107 bytes): \
+                     set TMPDIR to a shorter directory, or use --mesh tcp"
+                ));
+            }
+            Ok(s.to_string())
+        })
+        .collect()
+}
+
+/// Opens `n` sessions on a [`loopback_mesh`]. TCP ports are picked free, then released before
 /// zenoh binds them, so another process may take one in between: a session that cannot bind
 /// its port is closed with the others and the mesh is tried again on new ports (5 attempts).
-pub async fn open_loopback_mesh(n: usize) -> anyhow::Result<Vec<zenoh::Session>> {
+pub async fn open_loopback_mesh(n: usize, link: MeshLink) -> anyhow::Result<Vec<zenoh::Session>> {
     let mut last_error = None;
     for _ in 0..5 {
         let mut sessions = Vec::with_capacity(n);
         let mut failed = None;
-        for c in loopback_mesh(n)? {
+        for c in loopback_mesh(n, link)? {
             match zenoh::open(c).await {
                 Ok(s) => sessions.push(s),
                 Err(e) => {
@@ -158,4 +198,81 @@ pub async fn open_loopback_mesh(n: usize) -> anyhow::Result<Vec<zenoh::Session>>
         "opening {n} zenoh sessions on loopback: no free ports after 5 attempts: {}",
         last_error.unwrap_or_default()
     ))
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_socket_path_longer_than_unix_allows_is_refused_naming_it() {
+        let dir = std::path::PathBuf::from(format!("/tmp/{}", "d".repeat(100)));
+        let e = unix_socket_paths(&dir, 2).unwrap_err().to_string();
+        assert!(e.contains(&dir.display().to_string()), "{e}");
+        assert!(e.contains("TMPDIR") && e.contains("--mesh tcp"), "{e}");
+        let short = unix_socket_paths(std::path::Path::new("/tmp"), 2).unwrap();
+        assert_eq!(short.len(), 2);
+        assert_ne!(short[0], short[1]);
+        // Another mesh of the same process gets other paths.
+        assert!(!unix_socket_paths(std::path::Path::new("/tmp"), 2)
+            .unwrap()
+            .contains(&short[0]));
+    }
+
+    /// A sample crosses a Unix-socket mesh from its first session to its last, and closing the
+    /// sessions leaves no socket or lock file behind.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_unix_mesh_carries_samples_and_leaves_no_file_behind() {
+        let configs = loopback_mesh(3, MeshLink::Unix).unwrap();
+        let paths: Vec<String> = configs
+            .iter()
+            .map(|c| {
+                let listen = c.get_json("listen/endpoints").unwrap();
+                let eps: Vec<String> = serde_json::from_str(&listen).unwrap();
+                eps[0].trim_start_matches("unixsock-stream/").to_string()
+            })
+            .collect();
+        let mut sessions = Vec::new();
+        for c in configs {
+            sessions.push(zenoh::open(c).await.unwrap());
+        }
+        for p in &paths {
+            assert!(std::path::Path::new(p).exists(), "{p} while open");
+        }
+        let sub = sessions[2]
+            .declare_subscriber("hwlv/test/mesh")
+            .await
+            .unwrap();
+        let publisher = sessions[0]
+            .declare_publisher("hwlv/test/mesh")
+            .await
+            .unwrap();
+        let got = tokio::time::timeout(std::time::Duration::from_secs(10), async {
+            loop {
+                publisher.put(vec![7u8; 3]).await.unwrap();
+                if let Ok(Some(s)) =
+                    tokio::time::timeout(std::time::Duration::from_millis(50), sub.recv_async())
+                        .await
+                        .map(|r| r.ok())
+                {
+                    break s.payload().to_bytes().into_owned();
+                }
+            }
+        })
+        .await
+        .expect("a sample within 10 s");
+        assert_eq!(got, vec![7u8; 3]);
+        drop((sub, publisher));
+        for s in sessions {
+            s.close().await.unwrap();
+        }
+        for p in &paths {
+            assert!(!std::path::Path::new(p).exists(), "{p} left behind");
+            assert!(
+                !std::path::Path::new(&format!("{p}.lock")).exists(),
+                "{p}.lock left behind"
+            );
+        }
+    }
 }

@@ -5,7 +5,7 @@
 use std::time::Duration;
 
 use hwlv_protocol::RobotId;
-use hwlv_services::distributed::{run_direct, run_in_process, Clock, Interrupt};
+use hwlv_services::distributed::{run_direct, run_in_process, Clock, InProcess, Interrupt};
 use hwlv_services::logger::{open_recorder, Logger};
 use hwlv_sim::{Config, Terrain};
 use hwlv_viewer::Sink;
@@ -28,8 +28,7 @@ async fn in_process(
         run_in_process(
             c,
             terrain,
-            seconds,
-            clock,
+            InProcess::new(seconds, clock),
             logger,
             &Interrupt::new(),
             faults,
@@ -160,7 +159,7 @@ async fn a_planner_that_starts_late_costs_no_tick() {
     let c = Config::default();
     let robot = RobotId::new(c.robot.id.clone()).unwrap();
     let terrain = Terrain::flat(c.terrain.ground_size_m);
-    let mut sessions = hwlv_services::net::open_loopback_mesh(4)
+    let mut sessions = hwlv_services::net::open_loopback_mesh(4, Default::default())
         .await
         .unwrap()
         .into_iter();

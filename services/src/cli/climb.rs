@@ -11,9 +11,12 @@ use serde_json::json;
 use hwlv_sim::{Config, Terrain};
 
 use super::{bad_input, load_config, Cli, CliError};
-use crate::distributed::{run_direct, run_in_process, Clock, FaultLayer, Interrupt, RunReport};
+use crate::distributed::{
+    run_direct, run_in_process, Clock, FaultLayer, InProcess, Interrupt, RunReport,
+};
 use crate::faults::{FaultCount, Faults};
 use crate::logger::{open_recorder, Logger, LoggerCounts};
+use crate::net::MeshLink;
 use hwlv_protocol as proto;
 
 #[derive(Debug, Args)]
@@ -32,6 +35,10 @@ pub struct ClimbArgs {
     /// Run four services, without the logger (no recording, no counts).
     #[arg(long, conflicts_with_all = ["out", "no_file", "connect"])]
     pub no_logger: bool,
+    /// The link between the services' sessions: a Unix socket each, or a loopback TCP port
+    /// each, as separate processes on one host link by default.
+    #[arg(long, value_enum, default_value_t = MeshLink::default(), conflicts_with = "direct")]
+    pub mesh: MeshLink,
 }
 
 /// Where the logger's Rerun recording goes.
@@ -247,10 +254,11 @@ pub fn run(cli: &Cli, args: &ClimbArgs, out: &mut dyn Write) -> Result<(), CliEr
     let interrupt = Interrupt::new();
     let (report, logged) = runtime()?.block_on(async {
         interrupt.on_signals()?;
-        run_in_process(
-            &config, &terrain, sc.seconds, pace, logger, &interrupt, &faults,
-        )
-        .await
+        let run = InProcess {
+            link: args.mesh,
+            ..InProcess::new(sc.seconds, pace)
+        };
+        run_in_process(&config, &terrain, run, logger, &interrupt, &faults).await
     })?;
     print_report(
         out,
