@@ -594,19 +594,23 @@ pub async fn start_leg_control(
 }
 
 /// Logger: subscribes to everything of the robot and hands each payload to the [`Logger`]
-/// core (which counts, filters and records). The task returns the counts when stopped, after
-/// closing the recording, or the recording's first write error.
+/// core (which counts, filters and records), in arrival order, every [`LOGGER_PACE`]. The task
+/// returns the counts when stopped, after closing the recording, or the recording's first write
+/// error.
 pub async fn start_logger(
     session: &zenoh::Session,
     mut logger: Logger,
     mut stop: watch::Receiver<bool>,
 ) -> anyhow::Result<tokio::task::JoinHandle<anyhow::Result<LoggerCounts>>> {
-    let (tx, mut rx) = mpsc::unbounded_channel::<(zenoh::key_expr::KeyExpr<'static>, Vec<u8>)>();
+    type Arrived = Vec<(zenoh::key_expr::KeyExpr<'static>, Vec<u8>)>;
+    let arrived: std::sync::Arc<std::sync::Mutex<Arrived>> = Default::default();
     let key = proto::all_key(logger.robot());
+    let into = arrived.clone();
     let sub = session
         .declare_subscriber(key.clone())
         .callback(move |sample| {
-            let _ = tx.send((
+            let mut a = into.lock().unwrap_or_else(|e| e.into_inner());
+            a.push((
                 sample.key_expr().clone().into_owned(),
                 sample.payload().to_bytes().into_owned(),
             ));
@@ -616,22 +620,37 @@ pub async fn start_logger(
     let token = declare_alive(session, logger.robot(), proto::Service::Logger).await?;
     Ok(tokio::spawn(async move {
         let (_sub, _token) = (sub, token);
+        let mut batch = Arrived::new();
+        let take = |logger: &mut Logger, batch: &mut Arrived| {
+            std::mem::swap(
+                batch,
+                &mut *arrived.lock().unwrap_or_else(|e| e.into_inner()),
+            );
+            for (key, bytes) in batch.drain(..) {
+                logger.on_payload(key.as_str(), &bytes);
+            }
+        };
+        let mut pace = tokio::time::interval(LOGGER_PACE);
+        pace.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         loop {
             tokio::select! {
                 _ = stop.changed() => break,
-                Some((key, bytes)) = rx.recv() => logger.on_payload(key.as_str(), &bytes),
+                _ = pace.tick() => take(&mut logger, &mut batch),
             }
         }
         // What arrived before the stop is recorded too.
-        while let Ok((key, bytes)) = rx.try_recv() {
-            logger.on_payload(key.as_str(), &bytes);
-        }
+        take(&mut logger, &mut batch);
         tokio::task::spawn_blocking(move || logger.finish())
             .await
             .map_err(|e| anyhow!("closing the recording: {e}"))?
             .map_err(anyhow::Error::from)
     }))
 }
+
+/// How often the logger takes what has arrived. It is off the control loop, so it wakes at this
+/// pace rather than for each of the five messages of every tick, each a thread woken on the two
+/// cores the loop runs on (BENCHMARKS.md, "The logger's wake-ups").
+pub const LOGGER_PACE: Duration = Duration::from_millis(10);
 
 /// The plant's actuation latency in lockstep: each step applies the joint targets computed
 /// from the reading of the tick before (the first step, the answer to its own reading), as a
