@@ -9,7 +9,9 @@
 //! | `hwlv/<robot>/sensing/state` | [`SensingState`](crate::SensingState) | 1000 Hz |
 //! | `hwlv/<robot>/planner/leg_commands` | [`LegCommands`](crate::LegCommands) | 1000 Hz |
 //! | `hwlv/<robot>/planner/status` | [`PlannerStatus`](crate::PlannerStatus) | on change + 50 Hz |
-//! | `hwlv/<robot>/**` | everything (the logger) | |
+//! | `hwlv/<robot>/<stream>/log` | a [log batch](crate::batch_frames) of the stream's frames (to the logger) | 50 Hz |
+//! | `hwlv/<robot>/*/*/log` | every stream's log batches (the logger) | |
+//! | `hwlv/<robot>/**` | everything | |
 //! | `hwlv/<robot>/alive/<service>` | liveliness token of one service | |
 
 use std::fmt;
@@ -140,9 +142,18 @@ impl AsRef<str> for RobotId {
     }
 }
 
-/// `hwlv/<robot>/**`: every stream and token of one robot (what the logger subscribes to).
+/// `hwlv/<robot>/**`: every stream, log batch and token of one robot.
 pub fn all_key(robot: &RobotId) -> String {
     format!("{KEY_ROOT}/{robot}/**")
+}
+
+/// The last chunk of a stream's log key ([`Stream::log_key`]).
+pub const LOG_CHUNK: &str = "log";
+
+/// `hwlv/<robot>/*/*/log`: the log batches of every stream of one robot (what the logger
+/// subscribes to).
+pub fn log_pattern(robot: &RobotId) -> String {
+    format!("{KEY_ROOT}/{robot}/*/*/{LOG_CHUNK}")
 }
 
 /// `hwlv/<robot>/alive/<service>`: the liveliness token a running service declares.
@@ -281,6 +292,13 @@ impl Stream {
         format!("{KEY_ROOT}/{robot}/{}", self.suffix())
     }
 
+    /// `hwlv/<robot>/<suffix>/log`, e.g. `hwlv/<robot>/plant/sensors/log`: log batches of the
+    /// frames sent on this stream, for the logger. Under the stream's own key, so a publisher
+    /// allowed on `hwlv/*/plant/**` may publish both.
+    pub fn log_key(self, robot: &RobotId) -> String {
+        format!("{}/{LOG_CHUNK}", self.key(robot))
+    }
+
     /// `hwlv/*/<suffix>`: this stream of every robot.
     pub fn any_robot_key(self) -> String {
         format!("{KEY_ROOT}/*/{}", self.suffix())
@@ -354,6 +372,13 @@ impl Stream {
         let stream = Stream::ALL.into_iter().find(|s| s.suffix() == rest)?;
         Some((robot, stream))
     }
+
+    /// Parses a log key ([`Self::log_key`]) back into its robot and stream; `None` for
+    /// anything else.
+    pub fn parse_log_key(key: &str) -> Option<(RobotId, Stream)> {
+        let stream_key = key.strip_suffix(LOG_CHUNK)?.strip_suffix('/')?;
+        Self::parse_key(stream_key)
+    }
 }
 
 impl fmt::Display for Stream {
@@ -415,10 +440,24 @@ mod tests {
         for (s, e) in Stream::ALL.into_iter().zip(expected) {
             assert_eq!(s.key(&r), e);
             assert_eq!(Stream::parse_key(e), Some((r.clone(), s)));
+            let log = format!("{e}/log");
+            assert_eq!(s.log_key(&r), log);
+            assert_eq!(Stream::parse_log_key(&log), Some((r.clone(), s)));
+            assert_eq!(Stream::parse_log_key(e), None);
+            assert_eq!(Stream::parse_key(&log), None);
             assert_eq!(Stream::of_kind(s.kind()), Some(s));
             assert!(s.nominal_rate_hz() > 0.0);
         }
         assert_eq!(all_key(&r), "hwlv/hwlv-01_a/**");
+        assert_eq!(log_pattern(&r), "hwlv/hwlv-01_a/*/*/log");
+        for bad in [
+            "hwlv/r1/plant/log",
+            "hwlv/r1/plant/sensorslog",
+            "hwlv/r1/log",
+            "log",
+        ] {
+            assert_eq!(Stream::parse_log_key(bad), None, "{bad}");
+        }
         assert_eq!(Stream::PlantSensors.any_robot_key(), "hwlv/*/plant/sensors");
     }
 

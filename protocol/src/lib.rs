@@ -9,6 +9,8 @@
 //! - the hand-written, versioned binary wire format ([`encode`], [`encode_into`], [`decode`],
 //!   [`peek_header`], [`PROTOCOL_VERSION`]), documented byte by byte in `protocol/README.md`
 //!   so that any language can decode it;
+//! - the log batch ([`LogBatchWriter`], [`batch_frames`]): the frames one stream sent, gathered
+//!   on the stream's log key for the logger (module `batch`);
 //! - [`SeqFilter`], the receiver-side filter that drops stale and duplicate messages.
 //!
 //! The serde derives on the messages are for printing and configuration (JSON and the like);
@@ -16,17 +18,20 @@
 
 #![warn(missing_docs)]
 
+mod batch;
 mod codec;
 mod keys;
 mod messages;
 mod seq;
 
+pub use batch::{batch_frames, BatchError, LogBatchWriter, BATCH_MAGIC, BATCH_PREFIX_LEN};
 pub use codec::{
     decode, encode, encode_into, peek_header, DecodeError, FRAME_PREFIX_LEN, MAGIC,
     PROTOCOL_VERSION,
 };
 pub use keys::{
-    alive_key, alive_pattern, all_key, RobotId, RobotIdError, Service, Stream, KEY_ROOT,
+    alive_key, alive_pattern, all_key, log_pattern, RobotId, RobotIdError, Service, Stream,
+    KEY_ROOT, LOG_CHUNK,
 };
 pub use messages::{
     Barrier, Contact, GroundTruth, Header, Imu, JointTargets, LegCommand, LegCommands, LegId,

@@ -23,6 +23,7 @@ use crate::checkpoint::{load_leg_control, load_planner, Checkpoint, SavedState};
 use crate::faults::{FaultCount, Faults, Held};
 use crate::inbox::{Inbox, InboxCounts, Received};
 use crate::leg_control::{BarrierJoin, CommandPairing, LegControl, StateClock};
+use crate::log_batch::{LogBatcher, LOG_BATCH_AGE};
 use crate::logger::{Logger, LoggerCounts};
 use crate::metrics::{ClimbMetrics, ClimbObserver};
 use crate::net::{open_loopback_mesh, MeshLink};
@@ -260,6 +261,10 @@ pub fn fault_counts(faults: &FaultLayer) -> Vec<(proto::Stream, FaultCount)> {
 /// A publisher of one stream, through the fault layer when there is one.
 struct Outlet {
     publisher: zenoh::pubsub::Publisher<'static>,
+    /// The stream's log batches ([`Stream::log_key`](proto::Stream::log_key)), to the logger.
+    log: zenoh::pubsub::Publisher<'static>,
+    /// The frames sent and not yet handed to the logger.
+    batch: std::sync::Mutex<LogBatcher>,
     stream: proto::Stream,
     faults: FaultLayer,
     /// What the fault layer holds back (delayed, reordered) for this publisher.
@@ -278,12 +283,22 @@ async fn publisher(
     let publisher = session
         .declare_publisher(key.clone())
         .congestion_control(zenoh::qos::CongestionControl::Block)
-        // Truth and status feed only the logger: zenoh may batch them.
+        // Truth and status feed only the logger and the plant's report: zenoh may batch them.
         .express(express)
         .await
         .map_err(|e| anyhow!("publishing on {key}: {e}"))?;
+    let log_key = stream.log_key(robot);
+    let log = session
+        .declare_publisher(log_key.clone())
+        // Nothing the logger is sent is lost; the loop's own messages go first.
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .priority(zenoh::qos::Priority::DataLow)
+        .await
+        .map_err(|e| anyhow!("publishing on {log_key}: {e}"))?;
     Ok(Outlet {
         publisher,
+        log,
+        batch: Default::default(),
         stream,
         faults: faults.clone().filter(|f| f.touches(stream)),
         held: Default::default(),
@@ -312,21 +327,69 @@ async fn wait_matched_for(p: &zenoh::pubsub::Publisher<'_>, bound: Duration) -> 
 /// that the recording has every tick; it starts without one after that.
 pub const RECORDER_WAIT: Duration = Duration::from_secs(3);
 
-/// Sends `msg` through the fault layer (a barrier passes it untouched).
+/// Sends `msg` through the fault layer (a barrier passes it untouched), and gathers what was
+/// sent for the logger (not a barrier: the clock's machinery), handing it over when due.
 async fn put(o: &Outlet, msg: &proto::Message) -> anyhow::Result<()> {
     let bytes = proto::encode(msg);
+    let barrier = matches!(msg, proto::Message::Barrier(_));
     let payloads = match &o.faults {
-        Some(f) if !matches!(msg, proto::Message::Barrier(_)) => {
+        Some(f) if !barrier => {
             let mut held = o.held.lock().unwrap_or_else(|e| e.into_inner());
             let h = msg.header();
             f.apply(&mut held, o.stream, h.seq, h.sim_time_ns, bytes)
         }
         _ => vec![bytes],
     };
+    let mut due = Vec::new();
+    if !barrier {
+        let mut batch = o.batch.lock().unwrap_or_else(|e| e.into_inner());
+        let (sim_time_ns, now) = (msg.header().sim_time_ns, Instant::now());
+        due.extend(
+            payloads
+                .iter()
+                .filter_map(|b| batch.push(b, sim_time_ns, now)),
+        );
+        due.extend(batch.take_old(now));
+    }
     for b in payloads {
         o.publisher.put(b).await.map_err(|e| anyhow!("put: {e}"))?;
     }
+    for b in due {
+        hand_over(o, b).await?;
+    }
     Ok(())
+}
+
+/// Publishes one log batch of `o`.
+async fn hand_over(o: &Outlet, batch: Vec<u8>) -> anyhow::Result<()> {
+    o.log
+        .put(batch)
+        .await
+        .map_err(|e| anyhow!("put on {}: {e}", o.log.key_expr()))
+}
+
+/// Hands the logger what `o` gathered: all of it at a stop (`all`), else only a batch that has
+/// waited [`LOG_BATCH_AGE`] (a stream that stalled).
+async fn hand_over_batch(o: &Outlet, all: bool) -> anyhow::Result<()> {
+    let batch = {
+        let mut b = o.batch.lock().unwrap_or_else(|e| e.into_inner());
+        if all {
+            b.take()
+        } else {
+            b.take_old(Instant::now())
+        }
+    };
+    match batch {
+        Some(b) => hand_over(o, b).await,
+        None => Ok(()),
+    }
+}
+
+/// Every [`LOG_BATCH_AGE`]: when a service's task looks for batches its stalled streams hold.
+fn log_age_check() -> tokio::time::Interval {
+    let mut i = tokio::time::interval(LOG_BATCH_AGE);
+    i.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    i
 }
 
 /// A service that answers each fresh message on `input` (for this robot, in sequence) with the
@@ -361,9 +424,15 @@ async fn spawn_responder(
         let Ok(_token) = declare_alive(&session, &robot, service).await else {
             return inbox.counts().into();
         };
+        let mut age = log_age_check();
         loop {
             tokio::select! {
                 _ = stop.changed() => break,
+                _ = age.tick() => {
+                    for out in &outs {
+                        if hand_over_batch(out, false).await.is_err() { return inbox.counts().into() }
+                    }
+                }
                 Some(bytes) = rx.recv() => {
                     let replies = match inbox.receive(input, &bytes) {
                         Received::Fresh(m) => handle(m),
@@ -380,6 +449,12 @@ async fn spawn_responder(
                         if put(out, &reply).await.is_err() { return inbox.counts().into() }
                     }
                 }
+            }
+        }
+        // The logger gets every frame sent before the stop.
+        for out in &outs {
+            if hand_over_batch(out, true).await.is_err() {
+                break;
             }
         }
         inbox.counts().into()
@@ -520,11 +595,17 @@ pub async fn start_leg_control(
             return counts(&inbox, &pairing);
         };
         let mut barriers = BarrierJoin::default();
+        let mut age = log_age_check();
         loop {
             let planner_lost = alive.borrow().lost(proto::Service::Planner);
             tokio::select! {
                 _ = stop.changed() => break,
                 _ = alive.changed() => {}
+                _ = age.tick() => {
+                    if hand_over_batch(&out, false).await.is_err() {
+                        return counts(&inbox, &pairing);
+                    }
+                }
                 Some(bytes) = rx_s.recv() => {
                     match inbox.receive(proto::Stream::SensingState, &bytes) {
                         Received::Fresh(proto::Message::SensingState(s)) => pairing.push_state(s),
@@ -589,12 +670,15 @@ pub async fn start_leg_control(
                 }
             }
         }
+        // The logger gets every frame sent before the stop.
+        let _ = hand_over_batch(&out, true).await;
         counts(&inbox, &pairing)
     }))
 }
 
-/// Logger: subscribes to everything of the robot and hands each payload to the [`Logger`]
-/// core (which counts, filters and records), in arrival order, every [`LOGGER_PACE`]. The task
+/// Logger: subscribes to the log batches of every stream of the robot
+/// ([`proto::log_pattern`]) and hands each to the [`Logger`] core (which splits, counts, filters
+/// and records), in arrival order, every [`LOGGER_PACE`]. The task
 /// returns the counts when stopped, after closing the recording, or the recording's first write
 /// error.
 pub async fn start_logger(
@@ -604,7 +688,7 @@ pub async fn start_logger(
 ) -> anyhow::Result<tokio::task::JoinHandle<anyhow::Result<LoggerCounts>>> {
     type Arrived = Vec<(zenoh::key_expr::KeyExpr<'static>, Vec<u8>)>;
     let arrived: std::sync::Arc<std::sync::Mutex<Arrived>> = Default::default();
-    let key = proto::all_key(logger.robot());
+    let key = proto::log_pattern(logger.robot());
     let into = arrived.clone();
     let sub = session
         .declare_subscriber(key.clone())
@@ -627,7 +711,7 @@ pub async fn start_logger(
                 &mut *arrived.lock().unwrap_or_else(|e| e.into_inner()),
             );
             for (key, bytes) in batch.drain(..) {
-                logger.on_payload(key.as_str(), &bytes);
+                logger.on_batch(key.as_str(), &bytes);
             }
         };
         let mut pace = tokio::time::interval(LOGGER_PACE);
@@ -647,8 +731,8 @@ pub async fn start_logger(
     }))
 }
 
-/// How often the logger takes what has arrived. It is off the control loop, so it wakes at this
-/// pace rather than for each of the five messages of every tick, each a thread woken on the two
+/// How often the logger takes the log batches that have arrived. It is off the control
+/// loop, so it wakes at this pace rather than for each batch, each a thread woken on the two
 /// cores the loop runs on (BENCHMARKS.md, "The logger's wake-ups").
 pub const LOGGER_PACE: Duration = Duration::from_millis(10);
 
@@ -925,7 +1009,7 @@ pub async fn run_plant(
     let mut observer = ClimbObserver::new(plant.model().total_weight_n());
     let mut lifted = None;
     let mut readings = plant.sensors();
-    wait_matched_for(&truth_out.publisher, RECORDER_WAIT).await;
+    wait_matched_for(&truth_out.log, RECORDER_WAIT).await;
     // Start-up: until the chain answers the first reading (subscriptions propagate, the other
     // services may start later), republish it, each time with the next sequence number (a
     // receiver drops a repeated one as a duplicate, and a lost first answer would never come).
@@ -1128,6 +1212,10 @@ pub async fn run_plant(
         }
     }
     report.wall_time_s = wall.elapsed().as_secs_f64();
+    // The logger gets every tick.
+    for out in [&sensors_out, &truth_out] {
+        hand_over_batch(out, true).await?;
+    }
     report.sim_time_s = plant.sim_time_ns() as f64 * 1e-9;
     report.metrics = observer.metrics();
     report.add_inputs("plant", &inbox.counts());
@@ -1277,9 +1365,11 @@ pub async fn run_robot(
         logger,
     } = sessions;
     let (stop_tx, stop_rx) = watch::channel(false);
+    // The logger stops after the others, once their last log batches have come.
+    let (stop_logger, logger_stop) = watch::channel(false);
     let (logger_s, logger) = match logger {
         Some((s, l)) => {
-            let task = start_logger(&s, l, stop_rx.clone()).await?;
+            let task = start_logger(&s, l, logger_stop).await?;
             (Some(s), Some(task))
         }
         None => (None, None),
@@ -1299,7 +1389,8 @@ pub async fn run_robot(
         ),
     ];
     let mut report = run_plant(&plant_s, config, terrain, seconds, clock, interrupt, faults).await;
-    // Let the last messages reach the logger, then stop everything.
+    // The answers in flight come; then the others stop, each handing the logger its last log
+    // batch; then the logger, once those have come.
     tokio::time::sleep(Duration::from_millis(100)).await;
     let _ = stop_tx.send(true);
     for (name, t) in tasks {
@@ -1310,6 +1401,8 @@ pub async fn run_robot(
             r.add_service(name, &counts);
         }
     }
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let _ = stop_logger.send(true);
     if let Ok(r) = &mut report {
         r.faults = fault_counts(faults);
     }

@@ -13,6 +13,7 @@ pub mod distributed;
 pub mod faults;
 pub mod inbox;
 pub mod leg_control;
+pub mod log_batch;
 pub mod logger;
 pub mod metrics;
 pub mod net;

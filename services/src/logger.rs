@@ -1,7 +1,8 @@
-//! The logger core: every payload under `hwlv/<robot>/**` is decoded, checked (this protocol,
-//! this robot, the kind its key carries, fresh by sequence number per stream), counted per
-//! stream, and handed to the Rerun [`Recorder`]. The shell in `distributed` feeds it from one
-//! zenoh subscriber.
+//! The logger core: every frame of the robot's log batches (each publisher's frames, as sent on
+//! its stream, gathered on `hwlv/<robot>/<stream>/log`: `log_batch`) is decoded, checked (this
+//! protocol, this robot, the kind its stream carries, fresh by sequence number per stream),
+//! counted per stream, and handed to the Rerun [`Recorder`]. The shell in `distributed` feeds it
+//! from one zenoh subscriber to `hwlv/<robot>/*/*/log`.
 //!
 //! Writing is batched: every `logger.batch_ticks` ticks of ground truth the recorder sends its
 //! columns and the counts so far, and waits until the file has them. A SIGKILL loses at most
@@ -111,6 +112,8 @@ pub struct Logger {
     /// The first write error; recording stops there, counting goes on.
     error: Option<RecordError>,
     last_sim_time_ns: u64,
+    /// Log batches refused whole (also counted in `counts.refused`).
+    batches_refused: u64,
 }
 
 impl Logger {
@@ -122,6 +125,7 @@ impl Logger {
             recorder,
             error: None,
             last_sim_time_ns: 0,
+            batches_refused: 0,
         }
     }
 
@@ -135,15 +139,53 @@ impl Logger {
         &self.counts
     }
 
+    /// One log batch received on `key` (a stream's [log key](proto::Stream::log_key)): each
+    /// of its frames as if received on the stream's own key, in order. A batch that is not one
+    /// (malformed, or on a key that is no stream's log key of this robot) is refused whole,
+    /// counted once, and the first is reported.
+    pub fn on_batch(&mut self, key: &str, bytes: &[u8]) {
+        let stream = match proto::Stream::parse_log_key(key) {
+            Some((robot, stream)) if &robot == self.robot() => stream,
+            _ => {
+                let why = format!("{key} is no log key of {}", self.robot());
+                self.refuse_batch(|| why);
+                return;
+            }
+        };
+        match proto::batch_frames(bytes) {
+            Ok(frames) => {
+                for frame in frames {
+                    self.on_frame(stream, frame);
+                }
+            }
+            Err(e) => self.refuse_batch(|| format!("{key}: {e}")),
+        }
+    }
+
+    fn refuse_batch(&mut self, why: impl FnOnce() -> String) {
+        if self.batches_refused == 0 {
+            eprintln!(
+                "logger: refused a log batch ({}); later ones are only counted",
+                why()
+            );
+        }
+        self.batches_refused += 1;
+        self.counts.refused += 1;
+    }
+
     /// One payload received on `key`. Keys of the robot that are no stream of the protocol
     /// (liveliness tokens, say) are ignored.
     pub fn on_payload(&mut self, key: &str, bytes: &[u8]) {
-        let Some(&stream) = proto::Stream::ALL
+        if let Some(&stream) = proto::Stream::ALL
             .iter()
             .find(|s| key.ends_with(s.suffix()))
-        else {
-            return;
-        };
+        {
+            self.on_frame(stream, bytes);
+        }
+    }
+
+    /// One frame of `stream`.
+    fn on_frame(&mut self, stream: proto::Stream, bytes: &[u8]) {
         let msg = match self.inbox.receive(stream, bytes) {
             crate::inbox::Received::Fresh(m) => m,
             crate::inbox::Received::Refused => {
@@ -251,5 +293,54 @@ mod tests {
         assert_eq!(c.of(proto::Stream::PlannerStatus), 2);
         assert_eq!(c.dropped, 2);
         assert_eq!(c.refused, 2);
+    }
+
+    #[test]
+    fn a_log_batch_counts_as_its_frames_sent_one_by_one() {
+        let robot = proto::RobotId::new("hwlv1").unwrap();
+        let barrier = |seq| {
+            proto::encode(&proto::Message::Barrier(proto::Barrier {
+                header: proto::Header::new(robot.clone(), seq, seq * 1_000_000),
+            }))
+        };
+        let status = |seq| {
+            proto::encode(&proto::Message::PlannerStatus(proto::PlannerStatus {
+                header: proto::Header::new(robot.clone(), seq, seq * 1_000_000),
+                phase: proto::Phase::Driving,
+                lifted_leg: None,
+                legs_climbed: 0,
+                support_polygon_m: vec![],
+                target_cop_m: None,
+                measured_cop_m: None,
+                mos_m: None,
+                event: None,
+            }))
+        };
+        let mut w = proto::LogBatchWriter::new();
+        for f in [
+            status(1),
+            status(2),
+            status(2),
+            b"corrupt".to_vec(),
+            status(3),
+        ] {
+            w.push(&f);
+        }
+        let batch = w.take().unwrap();
+        let key = proto::Stream::PlannerStatus.log_key(&robot);
+        let mut logger = Logger::new(robot.clone(), None);
+        logger.on_batch(&key, &batch);
+        // A malformed batch, one of another robot and one on a stream's own key: refused whole.
+        logger.on_batch(&key, &batch[..batch.len() - 1]);
+        let other = proto::RobotId::new("hwlv2").unwrap();
+        logger.on_batch(&proto::Stream::PlannerStatus.log_key(&other), &batch);
+        logger.on_batch(&proto::Stream::PlannerStatus.key(&robot), &batch);
+        // A barrier has no business in a log: refused, as on any key but the loop's.
+        w.push(&barrier(4));
+        logger.on_batch(&key, &w.take().unwrap());
+        let c = logger.finish().unwrap();
+        assert_eq!(c.of(proto::Stream::PlannerStatus), 3);
+        assert_eq!(c.dropped, 1);
+        assert_eq!((c.refused, c.received.len()), (1 + 3 + 1, 1));
     }
 }
