@@ -684,7 +684,7 @@ pub async fn start_leg_control(
 pub async fn start_logger(
     session: &zenoh::Session,
     mut logger: Logger,
-    mut stop: watch::Receiver<bool>,
+    stop: watch::Receiver<bool>,
 ) -> anyhow::Result<tokio::task::JoinHandle<anyhow::Result<LoggerCounts>>> {
     type Arrived = Vec<(zenoh::key_expr::KeyExpr<'static>, Vec<u8>)>;
     let arrived: std::sync::Arc<std::sync::Mutex<Arrived>> = Default::default();
@@ -702,36 +702,48 @@ pub async fn start_logger(
         .await
         .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
     let token = declare_alive(session, logger.robot(), proto::Service::Logger).await?;
+    let (done, finished) = tokio::sync::oneshot::channel();
+    // Its own thread, below the control loop's: recording costs a core's tenth at full rate,
+    // which must not hold a tokio worker the services' tasks run on, nor take a core from the
+    // loop's threads; the kernel gives it what the loop leaves, and it catches up at the stop.
+    std::thread::Builder::new()
+        .name("hwlv-logger".into())
+        .spawn(move || {
+            // Linux: the calling thread's nice value. If refused, it runs at the usual priority.
+            let _ = rustix::process::setpriority_process(None, LOGGER_NICE);
+            let mut batch = Arrived::new();
+            let mut take = |logger: &mut Logger| {
+                std::mem::swap(
+                    &mut batch,
+                    &mut *arrived.lock().unwrap_or_else(|e| e.into_inner()),
+                );
+                for (key, bytes) in batch.drain(..) {
+                    logger.on_batch(key.as_str(), &bytes);
+                }
+            };
+            // Until the stop is sent (or its sender gone).
+            while let Ok(false) = stop.has_changed() {
+                std::thread::sleep(LOGGER_PACE);
+                take(&mut logger);
+            }
+            // What arrived before the stop is recorded too.
+            take(&mut logger);
+            let _ = done.send(logger.finish());
+        })
+        .map_err(|e| anyhow!("starting the logger's thread: {e}"))?;
     Ok(tokio::spawn(async move {
         let (_sub, _token) = (sub, token);
-        let mut batch = Arrived::new();
-        let take = |logger: &mut Logger, batch: &mut Arrived| {
-            std::mem::swap(
-                batch,
-                &mut *arrived.lock().unwrap_or_else(|e| e.into_inner()),
-            );
-            for (key, bytes) in batch.drain(..) {
-                logger.on_batch(key.as_str(), &bytes);
-            }
-        };
-        let mut pace = tokio::time::interval(LOGGER_PACE);
-        pace.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-        loop {
-            tokio::select! {
-                _ = stop.changed() => break,
-                _ = pace.tick() => take(&mut logger, &mut batch),
-            }
-        }
-        // What arrived before the stop is recorded too.
-        take(&mut logger, &mut batch);
-        tokio::task::spawn_blocking(move || logger.finish())
+        finished
             .await
-            .map_err(|e| anyhow!("closing the recording: {e}"))?
+            .map_err(|_| anyhow!("the logger's thread ended without closing the recording"))?
             .map_err(anyhow::Error::from)
     }))
 }
 
-/// How often the logger takes the log batches that have arrived. It is off the control
+/// The logger thread's nice value (0 is the usual, 19 the lowest priority).
+pub const LOGGER_NICE: i32 = 10;
+
+/// How often the logger's thread takes the log batches that have arrived. It is off the control
 /// loop, so it wakes at this pace rather than for each batch, each a thread woken on the two
 /// cores the loop runs on (BENCHMARKS.md, "The logger's wake-ups").
 pub const LOGGER_PACE: Duration = Duration::from_millis(10);

@@ -263,23 +263,26 @@ impl Logger {
 mod tests {
     use super::*;
 
+    /// A planner status of `robot`, number `seq`, encoded.
+    fn status_frame(robot: &proto::RobotId, seq: u64) -> Vec<u8> {
+        proto::encode(&proto::Message::PlannerStatus(proto::PlannerStatus {
+            header: proto::Header::new(robot.clone(), seq, seq * 1_000_000),
+            phase: proto::Phase::Driving,
+            lifted_leg: None,
+            legs_climbed: 0,
+            support_polygon_m: vec![],
+            target_cop_m: None,
+            measured_cop_m: None,
+            mos_m: None,
+            event: None,
+        }))
+    }
+
     #[test]
     fn counts_refuses_and_drops() {
         let robot = proto::RobotId::new("hwlv1").unwrap();
         let mut logger = Logger::new(robot.clone(), None);
-        let status = |seq| {
-            proto::encode(&proto::Message::PlannerStatus(proto::PlannerStatus {
-                header: proto::Header::new(robot.clone(), seq, seq * 1_000_000),
-                phase: proto::Phase::Driving,
-                lifted_leg: None,
-                legs_climbed: 0,
-                support_polygon_m: vec![],
-                target_cop_m: None,
-                measured_cop_m: None,
-                mos_m: None,
-                event: None,
-            }))
-        };
+        let status = |seq| status_frame(&robot, seq);
         let key = proto::Stream::PlannerStatus.key(&robot);
         logger.on_payload(&key, &status(1));
         logger.on_payload(&key, &status(2));
@@ -303,19 +306,7 @@ mod tests {
                 header: proto::Header::new(robot.clone(), seq, seq * 1_000_000),
             }))
         };
-        let status = |seq| {
-            proto::encode(&proto::Message::PlannerStatus(proto::PlannerStatus {
-                header: proto::Header::new(robot.clone(), seq, seq * 1_000_000),
-                phase: proto::Phase::Driving,
-                lifted_leg: None,
-                legs_climbed: 0,
-                support_polygon_m: vec![],
-                target_cop_m: None,
-                measured_cop_m: None,
-                mos_m: None,
-                event: None,
-            }))
-        };
+        let status = |seq| status_frame(&robot, seq);
         let mut w = proto::LogBatchWriter::new();
         for f in [
             status(1),
