@@ -1,5 +1,6 @@
 //! The services over zenoh, in lockstep: plant, sensing, gait planner, leg control and logger,
-//! each its own task with its own zenoh session, talking only through the keys of `protocol`.
+//! each with its own zenoh session, talking only through the keys of `protocol`. Sensing, the
+//! planner and leg control answer inside zenoh's callbacks; each also has a task that stops it.
 //! The same `start_*` functions run one service in its own process (`hwlv service`).
 //!
 //! The plant owns sim time. Each tick it publishes its readings and waits (bounded) for the
