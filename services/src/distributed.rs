@@ -763,29 +763,25 @@ pub async fn start_leg_control(
         let shell = std::sync::Arc::new(std::sync::Mutex::new(shell));
         let counts = |s: &Shared<LegControlShell>| lock(s).counts();
         let (failed, mut failure) = watch::channel(None);
-        let key = |s: proto::Stream| s.key(&robot);
-        let subs = async {
-            let states = subscribe_answering(
+        type On = fn(&mut LegControlShell, &[u8]) -> anyhow::Result<()>;
+        let inputs: [(proto::Stream, On); 2] = [
+            (proto::Stream::SensingState, LegControlShell::on_state),
+            (proto::Stream::LegCommands, LegControlShell::on_commands),
+        ];
+        let mut subs = Vec::with_capacity(inputs.len());
+        for (stream, on) in inputs {
+            let answering = subscribe_answering(
                 &session,
-                key(proto::Stream::SensingState),
+                stream.key(&robot),
                 shell.clone(),
                 failed.clone(),
-                |s, bytes| s.on_state(bytes),
-            )
-            .await?;
-            let commands = subscribe_answering(
-                &session,
-                key(proto::Stream::LegCommands),
-                shell.clone(),
-                failed.clone(),
-                |s, bytes| s.on_commands(bytes),
-            )
-            .await?;
-            anyhow::Ok((states, commands))
-        };
-        let Ok(_subs) = subs.await else {
-            return counts(&shell);
-        };
+                on,
+            );
+            match answering.await {
+                Ok(sub) => subs.push(sub),
+                Err(_) => return counts(&shell),
+            }
+        }
         let Ok(_token) = declare_alive(&session, &robot, proto::Service::LegControl).await else {
             return counts(&shell);
         };
