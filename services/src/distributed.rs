@@ -323,6 +323,41 @@ async fn wait_matched_for(p: &zenoh::pubsub::Publisher<'_>, bound: Duration) -> 
     false
 }
 
+/// How long the plant waits at its start for the loop's services and their first answer.
+const LOOP_START_BOUND: Duration = Duration::from_secs(30);
+
+/// The services the plant's loop goes through, whose tokens it waits for at its start.
+const LOOP_SERVICES: [proto::Service; 3] = [
+    proto::Service::Sensing,
+    proto::Service::Planner,
+    proto::Service::LegControl,
+];
+
+/// Waits until every service of [`LOOP_SERVICES`] has its token, up to `bound`; the error names
+/// the ones still missing.
+async fn wait_for_loop(mut alive: watch::Receiver<Alive>, bound: Duration) -> anyhow::Result<()> {
+    let deadline = tokio::time::Instant::now() + bound;
+    loop {
+        let missing: Vec<proto::Service> = {
+            let a = alive.borrow_and_update();
+            LOOP_SERVICES.into_iter().filter(|s| !a.is_up(*s)).collect()
+        };
+        if missing.is_empty() {
+            return Ok(());
+        }
+        let changed = tokio::time::timeout_at(deadline, alive.changed()).await;
+        if !matches!(changed, Ok(Ok(()))) {
+            let names: Vec<String> = missing.iter().map(|s| s.to_string()).collect();
+            return Err(anyhow!(
+                "no liveliness token of {} within {} s of the plant's start \
+                 (are sensing, planner and leg control running and connected?)",
+                names.join(", "),
+                bound.as_secs_f64()
+            ));
+        }
+    }
+}
+
 /// How long the plant waits at its start for a recorder of its ground truth (the logger), so
 /// that the recording has every tick; it starts without one after that.
 pub const RECORDER_WAIT: Duration = Duration::from_secs(3);
@@ -1022,11 +1057,18 @@ pub async fn run_plant(
     let mut lifted = None;
     let mut readings = plant.sensors();
     wait_matched_for(&truth_out.log, RECORDER_WAIT).await;
+    // The loop's services first. A service declares its token once it can serve, and the
+    // token comes by the way its messages to the plant take; so once sensing's, the planner's
+    // and leg control's are here, the answers to the first reading have a way back. The
+    // planner's first status carries the run's first event: sent before its way to the plant
+    // was up (its commands reach leg control by another link), it was lost, and the report
+    // with it (BENCHMARKS.md, "Answers inside zenoh's callbacks").
+    let started = Instant::now();
+    wait_for_loop(alive.clone(), LOOP_START_BOUND).await?;
     // Start-up: until the chain answers the first reading (subscriptions propagate, the other
     // services may start later), republish it, each time with the next sequence number (a
     // receiver drops a repeated one as a duplicate, and a lost first answer would never come).
     // Every later reading's number is its tick plus the republications.
-    let started = Instant::now();
     let mut seq_offset = 0;
     let first = loop {
         readings.header.seq = seq_offset;
@@ -1046,7 +1088,7 @@ pub async fn run_plant(
                 }
             }
             Ok(None) => return Err(anyhow!("the joint-target subscription closed")),
-            Err(_) if started.elapsed() > Duration::from_secs(30) => {
+            Err(_) if started.elapsed() > LOOP_START_BOUND => {
                 return Err(anyhow!(
                     "no leg control answered the plant's first reading within 30 s \
                      (are sensing, planner and leg control running and connected?)"
@@ -1551,6 +1593,35 @@ pub fn run_direct_observed(
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[tokio::test]
+    async fn the_plant_starts_once_the_loop_services_have_their_tokens() {
+        let (tx, rx) = watch::channel(Alive::default());
+        let wait = tokio::spawn(wait_for_loop(rx, Duration::from_secs(30)));
+        for s in [
+            proto::Service::Logger,
+            proto::Service::Sensing,
+            proto::Service::LegControl,
+        ] {
+            tx.send_modify(|a| a.set(s, true));
+            tokio::time::sleep(Duration::from_millis(20)).await;
+            assert!(!wait.is_finished(), "started without the planner");
+        }
+        tx.send_modify(|a| a.set(proto::Service::Planner, true));
+        wait.await.unwrap().unwrap();
+    }
+
+    #[tokio::test]
+    async fn the_plant_names_the_loop_services_missing_at_its_bound() {
+        let (tx, rx) = watch::channel(Alive::default());
+        tx.send_modify(|a| a.set(proto::Service::Planner, true));
+        let e = wait_for_loop(rx, Duration::from_millis(200))
+            .await
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("sensing, leg_control within 0.2 s"), "{e}");
+        assert!(!e.contains("planner,"), "{e}");
+    }
 
     fn answer_to(sim_ms: u64, seq: u64) -> proto::JointTargets {
         let mut legs: [proto::LegJointTarget; 4] = Default::default();
