@@ -23,7 +23,10 @@ impl Drop for Guard {
 /// out for `bind(0)` lies inside that range, where any outgoing connection of the test's other
 /// processes (a zenoh peer dialling out) may take it as its source port before the service meant
 /// to listen on it has started: the service then fails to listen ("address in use"), as one CI
-/// run's plant did. Tests of one binary run on threads: a counter spreads them.
+/// run's plant did. Tests of one binary run on threads: a counter spreads them. A port any
+/// socket still holds is skipped too, one in TIME_WAIT included: the test's own bind (Rust sets
+/// `SO_REUSEADDR`) passes there, but zenoh's listener does not (an earlier test's closed links
+/// left it, and a process test failed with "address already in use" 1 of 14 runs).
 pub fn free_port() -> u16 {
     use std::sync::atomic::{AtomicU32, Ordering};
     const LOW: u32 = 20000;
@@ -33,11 +36,31 @@ pub fn free_port() -> u16 {
     loop {
         let k = NEXT.fetch_add(1, Ordering::Relaxed);
         let port = (LOW + start.wrapping_add(k.wrapping_mul(37)) % SPAN) as u16;
-        if std::net::TcpListener::bind(("127.0.0.1", port)).is_ok() {
+        if !held_ports().contains(&port) && std::net::TcpListener::bind(("127.0.0.1", port)).is_ok()
+        {
             return port;
         }
         assert!(k < 100_000, "no free loopback port in {LOW}-{}", LOW + SPAN);
     }
+}
+
+/// The local ports of every TCP socket of this machine's network namespace, in any state, from
+/// `/proc/net/tcp` and `/proc/net/tcp6` (empty where they cannot be read).
+fn held_ports() -> std::collections::BTreeSet<u16> {
+    ["/proc/net/tcp", "/proc/net/tcp6"]
+        .iter()
+        .filter_map(|f| std::fs::read_to_string(f).ok())
+        .flat_map(|table| {
+            table
+                .lines()
+                .skip(1)
+                .filter_map(|line| {
+                    let local = line.split_whitespace().nth(1)?;
+                    u16::from_str_radix(local.rsplit(':').next()?, 16).ok()
+                })
+                .collect::<Vec<_>>()
+        })
+        .collect()
 }
 
 /// The child's stderr lines as they come (collected by a thread).
