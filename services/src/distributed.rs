@@ -1,5 +1,6 @@
 //! The services over zenoh, in lockstep: plant, sensing, gait planner, leg control and logger,
-//! each its own task with its own zenoh session, talking only through the keys of `protocol`.
+//! each with its own zenoh session, talking only through the keys of `protocol`. Sensing, the
+//! planner and leg control answer inside zenoh's callbacks; each also has a task that stops it.
 //! The same `start_*` functions run one service in its own process (`hwlv service`).
 //!
 //! The plant owns sim time. Each tick it publishes its readings and waits (bounded) for the
@@ -14,6 +15,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Context};
 use tokio::sync::{mpsc, watch};
+use zenoh::Wait;
 
 use hwlv_protocol as proto;
 use hwlv_sim::{Config, Plant, Terrain};
@@ -22,7 +24,7 @@ use crate::alive::{declare_alive, watch_alive, Alive};
 use crate::checkpoint::{load_leg_control, load_planner, Checkpoint, SavedState};
 use crate::faults::{FaultCount, Faults, Held};
 use crate::inbox::{Inbox, InboxCounts, Received};
-use crate::leg_control::{BarrierJoin, CommandPairing, LegControl, StateClock};
+use crate::leg_control::{BarrierJoin, CommandPairing, LegControl, LegMotionKey, StateClock};
 use crate::log_batch::{LogBatcher, LOG_BATCH_AGE};
 use crate::logger::{Logger, LoggerCounts};
 use crate::metrics::{ClimbMetrics, ClimbObserver};
@@ -364,7 +366,9 @@ pub const RECORDER_WAIT: Duration = Duration::from_secs(3);
 
 /// Sends `msg` through the fault layer (a barrier passes it untouched), and gathers what was
 /// sent for the logger (not a barrier: the clock's machinery), handing it over when due.
-async fn put(o: &Outlet, msg: &proto::Message) -> anyhow::Result<()> {
+/// It is synchronous (zenoh's `put` only queues the message for its sending task), so a service
+/// may answer from inside zenoh's callback.
+fn put(o: &Outlet, msg: &proto::Message) -> anyhow::Result<()> {
     let bytes = proto::encode(msg);
     let barrier = matches!(msg, proto::Message::Barrier(_));
     let payloads = match &o.faults {
@@ -387,25 +391,25 @@ async fn put(o: &Outlet, msg: &proto::Message) -> anyhow::Result<()> {
         due.extend(batch.take_old(now));
     }
     for b in payloads {
-        o.publisher.put(b).await.map_err(|e| anyhow!("put: {e}"))?;
+        o.publisher.put(b).wait().map_err(|e| anyhow!("put: {e}"))?;
     }
     for b in due {
-        hand_over(o, b).await?;
+        hand_over(o, b)?;
     }
     Ok(())
 }
 
 /// Publishes one log batch of `o`.
-async fn hand_over(o: &Outlet, batch: Vec<u8>) -> anyhow::Result<()> {
+fn hand_over(o: &Outlet, batch: Vec<u8>) -> anyhow::Result<()> {
     o.log
         .put(batch)
-        .await
+        .wait()
         .map_err(|e| anyhow!("put on {}: {e}", o.log.key_expr()))
 }
 
 /// Hands the logger what `o` gathered: all of it at a stop (`all`), else only a batch that has
 /// waited [`LOG_BATCH_AGE`] (a stream that stalled).
-async fn hand_over_batch(o: &Outlet, all: bool) -> anyhow::Result<()> {
+fn hand_over_batch(o: &Outlet, all: bool) -> anyhow::Result<()> {
     let batch = {
         let mut b = o.batch.lock().unwrap_or_else(|e| e.into_inner());
         if all {
@@ -415,7 +419,7 @@ async fn hand_over_batch(o: &Outlet, all: bool) -> anyhow::Result<()> {
         }
     };
     match batch {
-        Some(b) => hand_over(o, b).await,
+        Some(b) => hand_over(o, b),
         None => Ok(()),
     }
 }
@@ -427,10 +431,84 @@ fn log_age_check() -> tokio::time::Interval {
     i
 }
 
+/// The state a service answers its inputs with, shared by zenoh's callbacks (which answer) and
+/// the service's task (which hands stalled log batches over and stops it).
+type Shared<S> = std::sync::Arc<std::sync::Mutex<S>>;
+
+fn lock<S>(s: &std::sync::Mutex<S>) -> std::sync::MutexGuard<'_, S> {
+    s.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Subscribes `key`, answering each payload inside zenoh's callback, on the thread that read it
+/// from the link: `on` runs on the shared state and sends its answers at once. Handing each
+/// payload to the service's task instead cost one more thread woken per hop, which is most of
+/// what the loop spends on a busy two-core host (BENCHMARKS.md, "Answers inside zenoh's
+/// callbacks"). The first error (a send that failed) is put in `failed`, and nothing is
+/// answered after it; the task ends on it.
+async fn subscribe_answering<S: Send + 'static>(
+    session: &zenoh::Session,
+    key: String,
+    state: Shared<S>,
+    failed: watch::Sender<Option<String>>,
+    on: impl Fn(&mut S, &[u8]) -> anyhow::Result<()> + Send + Sync + 'static,
+) -> anyhow::Result<zenoh::pubsub::Subscriber<()>> {
+    session
+        .declare_subscriber(key.clone())
+        .callback(move |sample| {
+            if failed.borrow().is_some() {
+                return;
+            }
+            let bytes = sample.payload().to_bytes();
+            if let Err(e) = on(&mut lock(&state), &bytes) {
+                failed.send_replace(Some(format!("{e:#}")));
+            }
+        })
+        .await
+        .map_err(|e| anyhow!("subscribing to {key}: {e}"))
+}
+
+/// What a [`spawn_responder`] service answers with: its inbox, its handler and its outputs.
+struct Responder<H> {
+    input: proto::Stream,
+    inbox: Inbox,
+    outs: Vec<Outlet>,
+    handle: H,
+}
+
+impl<H: FnMut(proto::Message) -> Vec<(usize, proto::Message)>> Responder<H> {
+    /// Answers one payload of the input: a fresh message with what the handler returns, each on
+    /// the output at its index; a barrier by passing it on, after them, on the outputs of the
+    /// loop. Refused and dropped payloads are counted by the inbox.
+    fn on_input(&mut self, bytes: &[u8]) -> anyhow::Result<()> {
+        let replies = match self.inbox.receive(self.input, bytes) {
+            Received::Fresh(m) => (self.handle)(m),
+            Received::Barrier(b) => self
+                .outs
+                .iter()
+                .enumerate()
+                .filter(|(_, o)| o.stream.carries_barriers())
+                .map(|(i, _)| (i, proto::Message::Barrier(b.clone())))
+                .collect(),
+            Received::Refused | Received::Dropped => Vec::new(),
+        };
+        for (i, reply) in replies {
+            if let Some(out) = self.outs.get(i) {
+                put(out, &reply)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Hands the logger the outputs' gathered frames: all at a stop, else the stalled batches.
+    fn hand_over(&self, all: bool) -> anyhow::Result<()> {
+        self.outs.iter().try_for_each(|o| hand_over_batch(o, all))
+    }
+}
+
 /// A service that answers each fresh message on `input` (for this robot, in sequence) with the
 /// messages `handle` returns, each sent on the output at its index, and passes each lockstep
-/// barrier on, after them, on its outputs of the loop. The task returns what its [`Inbox`]
-/// refused and dropped.
+/// barrier on, after them, on its outputs of the loop; it answers inside zenoh's callback
+/// ([`subscribe_answering`]). The task returns what its [`Inbox`] refused and dropped.
 // What it answers, for which robot, through which faults: each a plain value of the call.
 #[allow(clippy::too_many_arguments)]
 async fn spawn_responder(
@@ -441,58 +519,57 @@ async fn spawn_responder(
     robot: proto::RobotId,
     faults: &FaultLayer,
     mut stop: watch::Receiver<bool>,
-    mut handle: impl FnMut(proto::Message) -> Vec<(usize, proto::Message)> + Send + 'static,
+    handle: impl FnMut(proto::Message) -> Vec<(usize, proto::Message)> + Send + 'static,
 ) -> anyhow::Result<tokio::task::JoinHandle<ServiceCounts>> {
-    let (sub, mut rx) = subscribe(session, input.key(&robot)).await?;
-    let mut inbox = Inbox::new(inbox_name(service), &robot);
     let mut outs = Vec::with_capacity(outputs.len());
     for stream in outputs {
         outs.push(publisher(session, &robot, stream, faults).await?);
     }
     let session = session.clone();
     Ok(tokio::spawn(async move {
-        let _sub = sub;
         for out in &outs {
             wait_matched(&out.publisher).await;
         }
+        let responder = std::sync::Arc::new(std::sync::Mutex::new(Responder {
+            input,
+            inbox: Inbox::new(inbox_name(service), &robot),
+            outs,
+            handle,
+        }));
+        let counts = |r: &Shared<Responder<_>>| ServiceCounts::from(lock(r).inbox.counts());
+        let (failed, mut failure) = watch::channel(None);
+        // Inputs are answered once the outputs reach someone (the plant repeats its first
+        // reading until it is answered).
+        let Ok(_sub) = subscribe_answering(
+            &session,
+            input.key(&robot),
+            responder.clone(),
+            failed,
+            |r, bytes| r.on_input(bytes),
+        )
+        .await
+        else {
+            return counts(&responder);
+        };
         // Alive once it can serve.
         let Ok(_token) = declare_alive(&session, &robot, service).await else {
-            return inbox.counts().into();
+            return counts(&responder);
         };
         let mut age = log_age_check();
         loop {
             tokio::select! {
                 _ = stop.changed() => break,
+                _ = failure.changed() => return counts(&responder),
                 _ = age.tick() => {
-                    for out in &outs {
-                        if hand_over_batch(out, false).await.is_err() { return inbox.counts().into() }
-                    }
-                }
-                Some(bytes) = rx.recv() => {
-                    let replies = match inbox.receive(input, &bytes) {
-                        Received::Fresh(m) => handle(m),
-                        Received::Barrier(b) => outs
-                            .iter()
-                            .enumerate()
-                            .filter(|(_, o)| o.stream.carries_barriers())
-                            .map(|(i, _)| (i, proto::Message::Barrier(b.clone())))
-                            .collect(),
-                        Received::Refused | Received::Dropped => continue,
-                    };
-                    for (i, reply) in replies {
-                        let Some(out) = outs.get(i) else { continue };
-                        if put(out, &reply).await.is_err() { return inbox.counts().into() }
+                    if lock(&responder).hand_over(false).is_err() {
+                        return counts(&responder);
                     }
                 }
             }
         }
         // The logger gets every frame sent before the stop.
-        for out in &outs {
-            if hand_over_batch(out, true).await.is_err() {
-                break;
-            }
-        }
-        inbox.counts().into()
+        let _ = lock(&responder).hand_over(true);
+        counts(&responder)
     }))
 }
 
@@ -590,6 +667,100 @@ pub async fn start_planner(
     .await
 }
 
+/// Leg control's shell around its core, answered inside zenoh's callbacks
+/// ([`subscribe_answering`]): states and commands in, paired, joint targets out.
+struct LegControlShell {
+    core: LegControl,
+    checkpoint: Option<Checkpoint<LegMotionKey>>,
+    inbox: Inbox,
+    pairing: CommandPairing,
+    barriers: BarrierJoin,
+    clock: StateClock,
+    tick_s: f64,
+    alive: watch::Receiver<Alive>,
+    out: Outlet,
+}
+
+impl LegControlShell {
+    fn planner_lost(&self) -> bool {
+        self.alive.borrow().lost(proto::Service::Planner)
+    }
+
+    fn counts(&self) -> ServiceCounts {
+        ServiceCounts {
+            inbox: self.inbox.counts(),
+            held_commands: self.pairing.held(),
+            stale_holds: self.pairing.stale_holds(),
+        }
+    }
+
+    fn on_state(&mut self, bytes: &[u8]) -> anyhow::Result<()> {
+        match self.inbox.receive(proto::Stream::SensingState, bytes) {
+            Received::Fresh(proto::Message::SensingState(s)) => self.pairing.push_state(s),
+            Received::Barrier(t) => {
+                // Without a planner the barrier has no second way to come by.
+                if self.planner_lost() {
+                    self.barriers.from_commands(t.clone());
+                }
+                self.barriers.from_states(t)
+            }
+            _ => {}
+        }
+        self.answer()
+    }
+
+    fn on_commands(&mut self, bytes: &[u8]) -> anyhow::Result<()> {
+        match self.inbox.receive(proto::Stream::LegCommands, bytes) {
+            Received::Fresh(proto::Message::LegCommands(c)) => self.pairing.push_commands(c),
+            Received::Barrier(t) => self.barriers.from_commands(t),
+            _ => {}
+        }
+        self.answer()
+    }
+
+    /// Sends the joint targets of every state that can be answered now, then the barrier that
+    /// settled, after them.
+    fn answer(&mut self) -> anyhow::Result<()> {
+        let settled = self.barriers.take();
+        if let Some(b) = &settled {
+            self.pairing.settle(b.header.sim_time_ns);
+        }
+        let planner_lost = self.planner_lost();
+        loop {
+            let targets = if planner_lost {
+                // Every state at once: the posture held, wheels braked.
+                let Some(state) = self.pairing.answer_holding() else {
+                    break;
+                };
+                let dt = self.clock.dt(state.header.sim_time_ns, self.tick_s);
+                self.core.hold(&state, dt)
+            } else {
+                let Some((state, cmds)) = self.pairing.answer() else {
+                    break;
+                };
+                let dt = self.clock.dt(state.header.sim_time_ns, self.tick_s);
+                match cmds {
+                    Some(cmds) => self.core.step(&state, &cmds, dt),
+                    // Back from the planner's absence, its commands not paired yet.
+                    None => self.core.hold(&state, dt),
+                }
+            };
+            // Saved before the targets of a new motion go out.
+            if let Some(c) = &mut self.checkpoint {
+                let t = targets.header.sim_time_ns as f64 * 1e-9;
+                let core = &self.core;
+                c.after_step(core.motion_key(), t, || core.snapshot());
+            }
+            put(&self.out, &proto::Message::JointTargets(targets))?;
+        }
+        // After every answer it settled.
+        match settled {
+            Some(b) => put(&self.out, &proto::Message::Barrier(b)),
+            None => Ok(()),
+        }
+    }
+}
+
 /// Leg control: a state in, and the commands the planner computed from the state before it
 /// ([`CommandPairing`]: a command latency of one tick, 1 ms, as on a robot whose planner runs
 /// beside its servo loop); joint targets out.
@@ -601,113 +772,75 @@ pub async fn start_leg_control(
     mut stop: watch::Receiver<bool>,
     saved: Option<&SavedState>,
 ) -> anyhow::Result<tokio::task::JoinHandle<ServiceCounts>> {
-    let (sub_s, mut rx_s) = subscribe(session, proto::Stream::SensingState.key(robot)).await?;
-    let (sub_c, mut rx_c) = subscribe(session, proto::Stream::LegCommands.key(robot)).await?;
     let out = publisher(session, robot, proto::Stream::JointTargets, faults).await?;
-    let mut core = match saved {
+    let core = match saved {
         Some(SavedState { path, resume: true }) if path.exists() => load_leg_control(path, config)?,
         _ => LegControl::new(config),
     };
-    let mut checkpoint = saved.map(|s| Checkpoint::new(&s.path));
-    let mut inbox = Inbox::new("leg-control", robot);
-    let tick_s = config.sim.time_step_s;
-    let stale_s = config.control.command_stale_s;
-    let mut clock = StateClock::default();
     // The planner gone: leg control holds the posture on its own.
     let (alive_sub, mut alive) = watch_alive(session, robot).await?;
+    let shell = LegControlShell {
+        core,
+        checkpoint: saved.map(|s| Checkpoint::new(&s.path)),
+        inbox: Inbox::new("leg-control", robot),
+        pairing: CommandPairing::with_stale(config.control.command_stale_s),
+        barriers: BarrierJoin::default(),
+        clock: StateClock::default(),
+        tick_s: config.sim.time_step_s,
+        alive: alive.clone(),
+        out,
+    };
     let session = session.clone();
     let robot = robot.clone();
     Ok(tokio::spawn(async move {
-        let (_a, _b, _c) = (sub_s, sub_c, alive_sub);
-        wait_matched(&out.publisher).await;
-        let mut pairing = CommandPairing::with_stale(stale_s);
-        let counts = |inbox: &Inbox, pairing: &CommandPairing| ServiceCounts {
-            inbox: inbox.counts(),
-            held_commands: pairing.held(),
-            stale_holds: pairing.stale_holds(),
-        };
+        let _alive_sub = alive_sub;
+        wait_matched(&shell.out.publisher).await;
+        let shell = std::sync::Arc::new(std::sync::Mutex::new(shell));
+        let counts = |s: &Shared<LegControlShell>| lock(s).counts();
+        let (failed, mut failure) = watch::channel(None);
+        type On = fn(&mut LegControlShell, &[u8]) -> anyhow::Result<()>;
+        let inputs: [(proto::Stream, On); 2] = [
+            (proto::Stream::SensingState, LegControlShell::on_state),
+            (proto::Stream::LegCommands, LegControlShell::on_commands),
+        ];
+        let mut subs = Vec::with_capacity(inputs.len());
+        for (stream, on) in inputs {
+            let answering = subscribe_answering(
+                &session,
+                stream.key(&robot),
+                shell.clone(),
+                failed.clone(),
+                on,
+            );
+            match answering.await {
+                Ok(sub) => subs.push(sub),
+                Err(_) => return counts(&shell),
+            }
+        }
         let Ok(_token) = declare_alive(&session, &robot, proto::Service::LegControl).await else {
-            return counts(&inbox, &pairing);
+            return counts(&shell);
         };
-        let mut barriers = BarrierJoin::default();
         let mut age = log_age_check();
         loop {
-            let planner_lost = alive.borrow().lost(proto::Service::Planner);
             tokio::select! {
                 _ = stop.changed() => break,
-                _ = alive.changed() => {}
+                _ = failure.changed() => return counts(&shell),
+                // The planner lost or back: the states waiting are answered its new way.
+                _ = alive.changed() => {
+                    if lock(&shell).answer().is_err() {
+                        return counts(&shell);
+                    }
+                }
                 _ = age.tick() => {
-                    if hand_over_batch(&out, false).await.is_err() {
-                        return counts(&inbox, &pairing);
+                    if hand_over_batch(&lock(&shell).out, false).is_err() {
+                        return counts(&shell);
                     }
-                }
-                Some(bytes) = rx_s.recv() => {
-                    match inbox.receive(proto::Stream::SensingState, &bytes) {
-                        Received::Fresh(proto::Message::SensingState(s)) => pairing.push_state(s),
-                        Received::Barrier(t) => {
-                            // Without a planner the barrier has no second way to come by.
-                            if planner_lost {
-                                barriers.from_commands(t.clone());
-                            }
-                            barriers.from_states(t)
-                        }
-                        _ => {}
-                    }
-                }
-                Some(bytes) = rx_c.recv() => {
-                    match inbox.receive(proto::Stream::LegCommands, &bytes) {
-                        Received::Fresh(proto::Message::LegCommands(c)) => pairing.push_commands(c),
-                        Received::Barrier(t) => barriers.from_commands(t),
-                        _ => {}
-                    }
-                }
-            }
-            let settled = barriers.take();
-            if let Some(b) = &settled {
-                pairing.settle(b.header.sim_time_ns);
-            }
-            let planner_lost = alive.borrow().lost(proto::Service::Planner);
-            loop {
-                let targets = if planner_lost {
-                    // Every state at once: the posture held, wheels braked.
-                    let Some(state) = pairing.answer_holding() else {
-                        break;
-                    };
-                    let dt = clock.dt(state.header.sim_time_ns, tick_s);
-                    core.hold(&state, dt)
-                } else {
-                    let Some((state, cmds)) = pairing.answer() else {
-                        break;
-                    };
-                    let dt = clock.dt(state.header.sim_time_ns, tick_s);
-                    match cmds {
-                        Some(cmds) => core.step(&state, &cmds, dt),
-                        // Back from the planner's absence, its commands not paired yet.
-                        None => core.hold(&state, dt),
-                    }
-                };
-                // Saved before the targets of a new motion go out.
-                if let Some(c) = &mut checkpoint {
-                    let t = targets.header.sim_time_ns as f64 * 1e-9;
-                    c.after_step(core.motion_key(), t, || core.snapshot());
-                }
-                if put(&out, &proto::Message::JointTargets(targets))
-                    .await
-                    .is_err()
-                {
-                    return counts(&inbox, &pairing);
-                }
-            }
-            // After every answer it settled.
-            if let Some(b) = settled {
-                if put(&out, &proto::Message::Barrier(b)).await.is_err() {
-                    return counts(&inbox, &pairing);
                 }
             }
         }
         // The logger gets every frame sent before the stop.
-        let _ = hand_over_batch(&out, true).await;
-        counts(&inbox, &pairing)
+        let _ = hand_over_batch(&lock(&shell).out, true);
+        counts(&shell)
     }))
 }
 
@@ -921,8 +1054,7 @@ impl LockstepWait<'_> {
                 put(
                     self.sensors_out,
                     &proto::Message::Barrier(proto::Barrier { header }),
-                )
-                .await?;
+                )?;
                 *self.barriers += 1;
                 barrier_at = now + self.barrier_after;
             }
@@ -1076,8 +1208,7 @@ pub async fn run_plant(
         put(
             &sensors_out,
             &proto::Message::SensorReadings(readings.clone()),
-        )
-        .await?;
+        )?;
         match tokio::time::timeout(Duration::from_millis(50), rx_t.recv()).await {
             Ok(Some((_, bytes))) => {
                 let m = inbox.fresh(proto::Stream::JointTargets, &bytes);
@@ -1236,10 +1367,10 @@ pub async fn run_plant(
             }
             sent_at.push_back((readings.header.sim_time_ns, Instant::now()));
         }
-        put(&sensors_out, &proto::Message::SensorReadings(readings)).await?;
+        put(&sensors_out, &proto::Message::SensorReadings(readings))?;
         // Built once: published, then observed by reference (no copy per tick).
         let truth = proto::Message::GroundTruth(plant.truth());
-        put(&truth_out, &truth).await?;
+        put(&truth_out, &truth)?;
         if matches!(clock, Clock::Lockstep { .. }) {
             in_flight.push_back(previous_reading_ns);
         }
@@ -1268,7 +1399,7 @@ pub async fn run_plant(
     report.wall_time_s = wall.elapsed().as_secs_f64();
     // The logger gets every tick.
     for out in [&sensors_out, &truth_out] {
-        hand_over_batch(out, true).await?;
+        hand_over_batch(out, true)?;
     }
     report.sim_time_s = plant.sim_time_ns() as f64 * 1e-9;
     report.metrics = observer.metrics();

@@ -44,6 +44,10 @@ pub struct LegControlCounts {
     pub refused: u64,
 }
 
+/// What leg control's checkpoint watches ([`LegControl::motion_key`]): each leg's kind of
+/// command and its goal.
+pub type LegMotionKey = Vec<(std::mem::Discriminant<proto::LegCommand>, Option<[f64; 3]>)>;
+
 /// Which planner commands leg control answers each sensing state with: state k takes the
 /// commands the planner computed from state k−1, so that the planner works beside leg control,
 /// off the loop's critical path (plant → sensing → leg control → plant). The first state has no
@@ -355,7 +359,7 @@ impl LegControl {
 
     /// What changes when a leg begins a new motion (its kind of command and its goal): a
     /// snapshot is saved whenever this changes.
-    pub fn motion_key(&self) -> Vec<(std::mem::Discriminant<proto::LegCommand>, Option<[f64; 3]>)> {
+    pub fn motion_key(&self) -> LegMotionKey {
         self.legs.as_ref().map_or_else(Vec::new, |legs| {
             legs.iter()
                 .map(|l| {
