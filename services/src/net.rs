@@ -3,6 +3,29 @@
 
 use anyhow::{anyhow, Context};
 
+/// Zenoh's runtimes as the services use them: the reactors of accepted (`acc`) and connected
+/// (`net`) links handed over to the readers' runtime (`rx`), unless `ZENOH_RUNTIME` says
+/// otherwise.
+pub const ZENOH_RUNTIMES: &str = "(acc: (handover: rx), net: (handover: rx))";
+
+/// Sets [`ZENOH_RUNTIMES`] as `ZENOH_RUNTIME` unless it is set (a user's own choice wins).
+///
+/// A link's socket is registered with the reactor of the runtime that accepted or connected it,
+/// while its reader runs on `rx`: each message then woke a reactor thread, which woke a reader
+/// thread. With the two handed over, the reader's own runtime polls the socket, one thread
+/// wake-up less per message; the lockstep loop took 0.72-0.85× the time (BENCHMARKS.md,
+/// "Zenoh's link reactors on its readers' runtime"). The writers stay on `tx`: handed over too,
+/// a writer waited behind a reader's callback and ticks were missed.
+///
+/// Zenoh reads the variable once, when it first starts a runtime, so this must run before any
+/// session opens, and before the process starts threads (it changes the environment): first
+/// thing in `main`.
+pub fn set_zenoh_runtimes() {
+    if std::env::var_os("ZENOH_RUNTIME").is_none() {
+        std::env::set_var("ZENOH_RUNTIME", ZENOH_RUNTIMES);
+    }
+}
+
 /// The role of a zenoh session.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Mode {

@@ -113,6 +113,8 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
 
 /// The binary's `main`: parse, run, report errors on stderr with their causes.
 pub fn main() -> ExitCode {
+    // Before any thread or zenoh session starts.
+    crate::net::set_zenoh_runtimes();
     let cli = Cli::parse();
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
