@@ -13,7 +13,7 @@ pub const ZENOH_RUNTIMES: &str = "(acc: (handover: rx), net: (handover: rx))";
 /// A link's socket is registered with the reactor of the runtime that accepted or connected it,
 /// while its reader runs on `rx`: each message then woke a reactor thread, which woke a reader
 /// thread. With the two handed over, the reader's own runtime polls the socket, one thread
-/// wake-up less per message; the lockstep loop took 0.72-0.85× the time (BENCHMARKS.md,
+/// wake-up less per message; the lockstep loop took 0.71-0.92× the time (BENCHMARKS.md,
 /// "Zenoh's link reactors on its readers' runtime"). The writers stay on `tx`: handed over too,
 /// a writer waited behind a reader's callback and ticks were missed.
 ///
