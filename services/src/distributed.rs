@@ -335,6 +335,9 @@ const LOOP_SERVICES: [proto::Service; 3] = [
     proto::Service::LegControl,
 ];
 
+/// What the plant's start-up errors suggest.
+const LOOP_HINT: &str = "are sensing, planner and leg control running and connected?";
+
 /// Waits until every service of [`LOOP_SERVICES`] has its token, up to `bound`; the error names
 /// the ones still missing.
 async fn wait_for_loop(mut alive: watch::Receiver<Alive>, bound: Duration) -> anyhow::Result<()> {
@@ -351,8 +354,7 @@ async fn wait_for_loop(mut alive: watch::Receiver<Alive>, bound: Duration) -> an
         if !matches!(changed, Ok(Ok(()))) {
             let names: Vec<String> = missing.iter().map(|s| s.to_string()).collect();
             return Err(anyhow!(
-                "no liveliness token of {} within {} s of the plant's start \
-                 (are sensing, planner and leg control running and connected?)",
+                "no liveliness token of {} within {} s of the plant's start ({LOOP_HINT})",
                 names.join(", "),
                 bound.as_secs_f64()
             ));
@@ -1221,8 +1223,8 @@ pub async fn run_plant(
             Ok(None) => return Err(anyhow!("the joint-target subscription closed")),
             Err(_) if started.elapsed() > LOOP_START_BOUND => {
                 return Err(anyhow!(
-                    "no leg control answered the plant's first reading within 30 s \
-                     (are sensing, planner and leg control running and connected?)"
+                    "no leg control answered the plant's first reading within {} s ({LOOP_HINT})",
+                    LOOP_START_BOUND.as_secs_f64()
                 ))
             }
             Err(_) => {}
