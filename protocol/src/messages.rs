@@ -4,7 +4,7 @@
 //! `_rad_s`, `_m`, `_m_s`, `_n`, `_ns`); per-leg data is always an array of 4 in [`LegId`]
 //! order (leg1 front-right, leg2 front-left, leg3 rear-right, leg4 rear-left). Frames: {W}
 //! world (x forward, y left, z up at start), {P} platform (chassis), {4} the force sensor frame
-//! of a leg (see DESIGN.md §1).
+//! of a leg (see docs/paper.md §1).
 
 use std::fmt;
 use std::str::FromStr;
@@ -464,7 +464,7 @@ pub struct LegCommands {
     pub source_seq: u64,
 }
 
-/// Phase of the gait sequence (DESIGN.md §3). `Display`/`FromStr` use the snake_case names.
+/// Phase of the gait sequence (docs/paper.md §5). `Display`/`FromStr` use the snake_case names.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Phase {

@@ -12,12 +12,13 @@
 //! (`HWLV_STEP_AHEAD=D`: the step D before the front wheels instead, as `hwlv climb` places it)
 #![allow(clippy::unwrap_used)]
 
-use hwlv_services::distributed::TargetDelay;
-use hwlv_services::leg_control::{CommandPairing, LegControl};
-use hwlv_services::metrics::ClimbObserver;
-use hwlv_services::planner::GaitPlanner;
-use hwlv_services::sensing::Sensing;
-use hwlv_sim::{Config, LegId, Plant, Terrain};
+use hwlv_cores::leg_control::{CommandPairing, LegControl};
+use hwlv_cores::metrics::ClimbObserver;
+use hwlv_cores::planner::GaitPlanner;
+use hwlv_cores::sensing::Sensing;
+use hwlv_model::{Config, LegId};
+use hwlv_shells::direct::TargetDelay;
+use hwlv_sim::{Plant, Terrain};
 
 fn yaw_deg(q: [f64; 4]) -> f64 {
     let [x, y, z, w] = q;
@@ -163,7 +164,7 @@ fn main() {
                         return format!("{l} out of reach");
                     };
                     let edge = nalgebra::Point2::new(step_x - ch[0], height - ch[2]);
-                    let enc = hwlv_sim::kinematics::JointAngles::from(
+                    let enc = hwlv_model::kinematics::JointAngles::from(
                         plant.sensors().legs[l.index()].joint_angles_rad,
                     );
                     // The truth: the knee (the shank body's origin) to the wheel centre.
@@ -232,7 +233,7 @@ fn main() {
                 let q = plant
                     .sensors()
                     .legs
-                    .map(|l| hwlv_sim::kinematics::JointAngles::from(l.joint_angles_rad));
+                    .map(|l| hwlv_model::kinematics::JointAngles::from(l.joint_angles_rad));
                 let cog = plant
                     .model()
                     .centre_of_gravity_ground(&q, s.roll_rad, s.pitch_rad);
@@ -334,18 +335,18 @@ fn main() {
                 .collect();
             println!("          ankles in P {}", ap.join(" "));
             // The true contact force (less the wheel's weight) and the sensed one, in {4}.
-            let fs_model = hwlv_sim::sensor::ForceSensor::from_config(&cfg.sensor);
+            let fs_model = hwlv_model::sensor::ForceSensor::from_config(&cfg.sensor);
             let rd = plant.sensors();
             let f4: Vec<String> = LegId::ALL
                 .iter()
                 .map(|l| {
                     let r = &rd.legs[l.index()];
-                    let q = hwlv_sim::kinematics::JointAngles::from(r.joint_angles_rad);
-                    let d = hwlv_sim::sensor::SpringDeflection {
+                    let q = hwlv_model::kinematics::JointAngles::from(r.joint_angles_rad);
+                    let d = hwlv_model::sensor::SpringDeflection {
                         extension_m: r.spring_extension_m,
                         torsion_rad: r.spring_torsion_rad,
                     };
-                    let rot = hwlv_sim::sensor::world_from_sensor(
+                    let rot = hwlv_model::sensor::world_from_sensor(
                         plant.model().leg(*l),
                         &q,
                         rd.imu.roll_rad,

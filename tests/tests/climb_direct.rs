@@ -2,9 +2,10 @@
 //! control → plant, on a step whose height no core is told. Outcomes are judged on ground truth.
 #![allow(clippy::unwrap_used)]
 
+use hwlv_model::{Config, LegId};
 use hwlv_protocol::Phase;
-use hwlv_services::distributed::{run_direct, DirectRun};
-use hwlv_sim::{Config, LegId, Terrain};
+use hwlv_shells::direct::{run_direct, DirectRun};
+use hwlv_sim::Terrain;
 
 /// The robot starts with its front wheels `distance` before the face of a `height` step.
 fn climb(config: &Config, height: f64, distance: f64, seconds: f64) -> DirectRun {
@@ -26,7 +27,7 @@ fn assert_climbed(c: &Config, run: &DirectRun, height: f64) {
     let events: Vec<&str> = r.phases.iter().map(|p| p.event.as_str()).collect();
     for leg in LegId::ALL {
         let name = leg.to_string();
-        let of_leg: Vec<&hwlv_services::distributed::PhaseRecord> =
+        let of_leg: Vec<&hwlv_shells::report::PhaseRecord> =
             r.phases.iter().filter(|p| p.leg == Some(leg)).collect();
         let first = |phase: Phase| {
             of_leg

@@ -4,10 +4,11 @@
 //! sensor alone misses part of each leg's load.
 #![allow(clippy::unwrap_used)]
 
+use hwlv_cores::leg_control::LegControl;
+use hwlv_cores::sensing::Sensing;
+use hwlv_model::{Config, LegId};
 use hwlv_protocol as proto;
-use hwlv_services::leg_control::LegControl;
-use hwlv_services::sensing::Sensing;
-use hwlv_sim::{Config, LegId, Plant, Terrain};
+use hwlv_sim::{Plant, Terrain};
 use nalgebra::Vector3;
 
 /// Sensing and leg control in a loop on the plant: `seconds` of the same command on every leg.

@@ -2,10 +2,11 @@
 //! at the step and finds it by force alone (section V: the first phase of the gait).
 #![allow(clippy::unwrap_used)]
 
+use hwlv_cores::leg_control::LegControl;
+use hwlv_cores::sensing::Sensing;
+use hwlv_model::{Config, LegId};
 use hwlv_protocol as proto;
-use hwlv_services::leg_control::LegControl;
-use hwlv_services::sensing::Sensing;
-use hwlv_sim::{Config, LegId, Plant, Terrain};
+use hwlv_sim::{Plant, Terrain};
 
 #[test]
 fn driving_at_a_step_detects_it_on_the_front_legs_only() {

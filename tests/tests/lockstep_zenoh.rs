@@ -4,10 +4,14 @@
 
 use std::time::Duration;
 
+use hwlv_cores::logger::Logger;
+use hwlv_model::Config;
 use hwlv_protocol::RobotId;
-use hwlv_services::distributed::{run_direct, run_in_process, Clock, InProcess, Interrupt};
-use hwlv_services::logger::{open_recorder, Logger};
-use hwlv_sim::{Config, Terrain};
+use hwlv_shells::clock::Clock;
+use hwlv_shells::direct::run_direct;
+use hwlv_shells::in_process::{run_in_process, InProcess, Interrupt};
+use hwlv_shells::recording::{open_recorder, RecordingLogger};
+use hwlv_sim::Terrain;
 use hwlv_viewer::Sink;
 
 /// The services over zenoh in one process, within `bound_s` seconds of wall time.
@@ -16,12 +20,12 @@ async fn in_process(
     terrain: &Terrain,
     seconds: f64,
     clock: Clock,
-    logger: Option<Logger>,
-    faults: &hwlv_services::distributed::FaultLayer,
+    logger: Option<RecordingLogger>,
+    faults: &hwlv_shells::wire::FaultLayer,
     bound_s: u64,
 ) -> (
-    hwlv_services::distributed::RunReport,
-    hwlv_services::logger::LoggerCounts,
+    hwlv_shells::report::RunReport,
+    hwlv_cores::logger::LoggerCounts,
 ) {
     tokio::time::timeout(
         Duration::from_secs(bound_s),
@@ -91,7 +95,7 @@ async fn distributed_lockstep_matches_the_direct_loop() {
         "lockstep must not miss ticks on loopback"
     );
     assert_eq!(report.ticks, direct.ticks);
-    let ticks = |r: &hwlv_services::distributed::RunReport| -> Vec<(u64, hwlv_protocol::Phase)> {
+    let ticks = |r: &hwlv_shells::report::RunReport| -> Vec<(u64, hwlv_protocol::Phase)> {
         r.phases
             .iter()
             .map(|p| ((p.t_s * 1e3).round() as u64, p.phase))
@@ -155,11 +159,12 @@ async fn a_short_realtime_run_keeps_wall_clock_pace() {
 /// tick of the run waits for it past the plant's bound.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_planner_that_starts_late_costs_no_tick() {
-    use hwlv_services::distributed::{run_plant, start_leg_control, start_planner, start_sensing};
+    use hwlv_shells::clock::run_plant;
+    use hwlv_shells::shell::{start_leg_control, start_planner, start_sensing};
     let c = Config::default();
     let robot = RobotId::new(c.robot.id.clone()).unwrap();
     let terrain = Terrain::flat(c.terrain.ground_size_m);
-    let mut sessions = hwlv_services::net::open_loopback_mesh(4, Default::default())
+    let mut sessions = hwlv_shells::net::open_loopback_mesh(4, Default::default())
         .await
         .unwrap()
         .into_iter();
@@ -191,8 +196,7 @@ async fn a_planner_that_starts_late_costs_no_tick() {
     };
     // Until well after the plant has stopped waiting for a recorder (there is none), longer
     // than several of its bounds.
-    tokio::time::sleep(hwlv_services::distributed::RECORDER_WAIT + Duration::from_millis(1500))
-        .await;
+    tokio::time::sleep(hwlv_shells::wire::RECORDER_WAIT + Duration::from_millis(1500)).await;
     let planner = start_planner(&planner_s, &c, &robot, &None, stop_rx.clone(), None)
         .await
         .unwrap();
@@ -219,7 +223,7 @@ async fn dropped_joint_targets_cost_one_missed_tick_each() {
     // barrier's round trip when that one is lost too), counted, and the run goes on.
     let c = Config::default();
     let terrain = Terrain::with_step(c.terrain.ground_size_m, 0.5, 0.08, 2.0);
-    let faults = hwlv_services::faults::Faults::from_toml(
+    let faults = hwlv_shells::faults::Faults::from_toml(
         "seed = 3\n[[rule]]\nstream = \"control/joint_targets\"\ndrop = 0.05\n",
         "test",
     )
@@ -256,13 +260,13 @@ fn climb_terrain(c: &Config, height: f64) -> Terrain {
     Terrain::step_ahead(c, height, 0.3)
 }
 
-fn fault_file(text: &str) -> hwlv_services::distributed::FaultLayer {
+fn fault_file(text: &str) -> hwlv_shells::wire::FaultLayer {
     Some(std::sync::Arc::new(
-        hwlv_services::faults::Faults::from_toml(text, "test").unwrap(),
+        hwlv_shells::faults::Faults::from_toml(text, "test").unwrap(),
     ))
 }
 
-fn drop_on(stream: &str, p: f64, seed: u64) -> hwlv_services::distributed::FaultLayer {
+fn drop_on(stream: &str, p: f64, seed: u64) -> hwlv_shells::wire::FaultLayer {
     fault_file(&format!(
         "seed = {seed}\n[[rule]]\nstream = \"{stream}\"\ndrop = {p}\n"
     ))
@@ -273,8 +277,8 @@ fn drop_on(stream: &str, p: f64, seed: u64) -> hwlv_services::distributed::Fault
 async fn twice(
     c: &Config,
     terrain: &Terrain,
-    faults: impl Fn() -> hwlv_services::distributed::FaultLayer,
-) -> Vec<hwlv_services::distributed::RunReport> {
+    faults: impl Fn() -> hwlv_shells::wire::FaultLayer,
+) -> Vec<hwlv_shells::report::RunReport> {
     let mut runs = Vec::new();
     for _ in 0..2 {
         let lockstep = Clock::lockstep(Duration::from_millis(500));
@@ -285,7 +289,7 @@ async fn twice(
 }
 
 /// A run's phase events at their sim times, ms.
-fn phases(r: &hwlv_services::distributed::RunReport) -> Vec<(u64, String)> {
+fn phases(r: &hwlv_shells::report::RunReport) -> Vec<(u64, String)> {
     r.phases
         .iter()
         .map(|p| ((p.t_s * 1e3).round() as u64, p.event.clone()))
@@ -298,9 +302,9 @@ fn phases(r: &hwlv_services::distributed::RunReport) -> Vec<(u64, String)> {
 async fn climb_under(
     c: &Config,
     terrain: &Terrain,
-    faults: &hwlv_services::distributed::FaultLayer,
+    faults: &hwlv_shells::wire::FaultLayer,
     what: &str,
-) -> hwlv_services::distributed::RunReport {
+) -> hwlv_shells::report::RunReport {
     let (r, _) = in_process(
         c,
         terrain,

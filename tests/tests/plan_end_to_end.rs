@@ -1,9 +1,9 @@
 //! `hwlv plan` end to end, through the same entry point as the binary: the paper's numbers
-//! (DESIGN.md §2) for every lifted leg, the JSON schema, and `--config` overrides.
+//! (docs/paper.md §4) for every lifted leg, the JSON schema, and `--config` overrides.
 #![allow(clippy::unwrap_used)]
 
 use clap::Parser;
-use hwlv_services::cli::{run, Cli};
+use hwlv_cli::cli::{run, Cli};
 use serde_json::Value;
 
 fn plan(args: &[&str]) -> Value {
@@ -107,7 +107,7 @@ fn config_file_overrides_the_default() {
     let dir = std::env::temp_dir().join(format!("hwlv-plan-e2e-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let file = dir.join("low-friction.toml");
-    let text = hwlv_sim::config::DEFAULT_CONFIG_TOML
+    let text = hwlv_model::config::DEFAULT_CONFIG_TOML
         .replace("ground_friction = 0.8", "ground_friction = 0.3");
     std::fs::write(&file, text).unwrap();
     let default = plan(&["plan", "--lift", "leg2", "--json"]);

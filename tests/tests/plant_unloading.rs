@@ -4,10 +4,11 @@
 //! and the other three carry the rest, in nearly equal shares.
 #![allow(clippy::unwrap_used)]
 
+use hwlv_cores::planner::plan_support;
+use hwlv_model::kinematics::JointAngles;
+use hwlv_model::{BoundsMode, Config, LegId, RobotModel, SpringDeflection};
 use hwlv_protocol as proto;
-use hwlv_services::planner::plan_support;
-use hwlv_sim::kinematics::JointAngles;
-use hwlv_sim::{BoundsMode, Config, LegId, Plant, RobotModel, SpringDeflection, Terrain};
+use hwlv_sim::{Plant, Terrain};
 use nalgebra::{Point3, Vector3};
 
 fn ik_targets(

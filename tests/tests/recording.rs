@@ -4,10 +4,12 @@
 //! published support polygon runs counter-clockwise around itself (it is drawn as published).
 #![allow(clippy::unwrap_used)]
 
+use hwlv_cores::logger::Logger;
+use hwlv_model::Config;
 use hwlv_protocol as proto;
-use hwlv_services::distributed::run_direct_observed;
-use hwlv_services::logger::{open_recorder, Logger};
-use hwlv_sim::{Config, Terrain};
+use hwlv_shells::direct::run_direct_observed;
+use hwlv_shells::recording::open_recorder;
+use hwlv_sim::Terrain;
 use hwlv_viewer::{all_entity_paths, inspect, Layout, Sink};
 
 #[test]

@@ -1,0 +1,190 @@
+//! `hwlv sweep --heights FROM:TO:STEP`: the step-height envelope, a table (or JSON) and a Rerun
+//! recording of it.
+
+use std::io::{IsTerminal, Write};
+use std::path::PathBuf;
+
+use clap::Args;
+use serde_json::json;
+
+use super::{bad_input, load_config, Cli, CliError};
+use crate::sweep::{highest_climbed, parse_heights, sweep, SweepRow};
+
+#[derive(Debug, Args)]
+pub struct SweepArgs {
+    /// The step heights, m: FROM:TO:STEP, both ends included (e.g. 0.04:0.20:0.02).
+    #[arg(long, value_name = "FROM:TO:STEP")]
+    pub heights: String,
+    /// Distance of the step's face ahead of the front wheels at the start, m.
+    #[arg(long, value_name = "M", default_value_t = 0.3)]
+    pub step_distance: f64,
+    /// Sim time each climb may take at most, s.
+    #[arg(long, default_value_t = 300.0)]
+    pub seconds: f64,
+    /// Climbs run at a time. Default: the machine's cores.
+    #[arg(long, value_name = "N")]
+    pub jobs: Option<usize>,
+    /// The recording of the table and its plots against the step height (Rerun .rrd).
+    #[arg(long, value_name = "FILE", default_value = "sweep.rrd")]
+    pub out: PathBuf,
+    /// Write no recording.
+    #[arg(long)]
+    pub no_file: bool,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The table of a sweep, in Markdown (printed, and the recording's document).
+fn table(rows: &[SweepRow], wheel_diameter_m: f64) -> String {
+    let opt = |x: Option<f64>, f: &dyn Fn(f64) -> String| x.map_or("-".to_string(), f);
+    let mut t = String::from(
+        "| step height | × wheel diameter | climbed | legs | climb time | least MoS | largest load deviation | link contact ticks | wall time | why not |\n\
+         | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |\n",
+    );
+    for r in rows {
+        t.push_str(&format!(
+            "| {:.3} m | {:.2} | {} | {} | {} | {} | {} | {} | {:.1} s | {} |\n",
+            r.height_m,
+            r.height_m / wheel_diameter_m,
+            if r.success { "yes" } else { "no" },
+            r.legs_climbed,
+            opt(r.climb_time_s, &|v| format!("{v:.1} s")),
+            opt(r.min_mos_m, &|v| format!("{v:.3} m")),
+            opt(r.max_load_imbalance, &|v| format!("{:.1}%", 100.0 * v)),
+            r.link_contact_ticks,
+            r.wall_time_s,
+            r.reason.as_deref().unwrap_or("").replace('|', "/"),
+        ));
+    }
+    t
+}
+
+fn summary(rows: &[SweepRow], wheel_diameter_m: f64) -> String {
+    match highest_climbed(rows) {
+        Some(h) => format!(
+            "Highest step climbed: {h:.3} m, {:.2} × the wheel diameter ({wheel_diameter_m:.3} m).",
+            h / wheel_diameter_m
+        ),
+        None => "No step climbed.".to_string(),
+    }
+}
+
+pub fn run(cli: &Cli, args: &SweepArgs, out: &mut dyn Write) -> Result<(), CliError> {
+    let config = load_config(cli)?;
+    let heights = parse_heights(&args.heights).map_err(|e| bad_input(anyhow::anyhow!(e)))?;
+    super::common::check_run(args.step_distance, args.seconds)?;
+    if args.jobs == Some(0) {
+        return Err(bad_input(anyhow::anyhow!("--jobs must be at least 1")));
+    }
+    let recording = (!args.no_file).then_some(&args.out);
+    if let Some(path) = recording {
+        // A bad path is an error now, not after the climbs.
+        let dir = path.parent().filter(|d| !d.as_os_str().is_empty());
+        if let Some(d) = dir.filter(|d| !d.is_dir()) {
+            return Err(bad_input(anyhow::anyhow!(
+                "--out {}: the directory {} does not exist",
+                path.display(),
+                d.display()
+            )));
+        }
+    }
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let jobs = args.jobs.unwrap_or(cores).min(heights.len());
+    let wheel_diameter_m = 2.0 * hwlv_model::RobotModel::from_config(&config).wheel_radius_m;
+
+    // Progress on stderr: a bar redrawn in place on a terminal, a line per climb otherwise.
+    let tty = std::io::stderr().is_terminal();
+    eprintln!(
+        "sweep: {} heights from {:.3} m to {:.3} m, {jobs} at a time",
+        heights.len(),
+        heights[0],
+        heights[heights.len() - 1]
+    );
+    let progress = |r: &SweepRow, done: usize, total: usize| {
+        let width = 30;
+        let filled = width * done / total.max(1);
+        let outcome = if r.success {
+            "climbed".to_string()
+        } else {
+            format!("not climbed ({} legs)", r.legs_climbed)
+        };
+        let bar = format!(
+            "[{}{}] {done}/{total}  {:.3} m {outcome}, {:.1} s wall",
+            "=".repeat(filled),
+            " ".repeat(width - filled),
+            r.height_m,
+            r.wall_time_s
+        );
+        if tty {
+            eprint!("\r\x1b[2K{bar}");
+            if done == total {
+                eprintln!();
+            }
+        } else {
+            eprintln!("{bar}");
+        }
+    };
+    let rows = sweep(
+        &config,
+        &heights,
+        args.step_distance,
+        args.seconds,
+        jobs,
+        &progress,
+    )?;
+
+    let md = table(&rows, wheel_diameter_m);
+    if let Some(path) = recording {
+        let points: Vec<hwlv_viewer::SweepPoint> = rows
+            .iter()
+            .map(|r| hwlv_viewer::SweepPoint {
+                height_m: r.height_m,
+                success: r.success,
+                climb_time_s: r.climb_time_s,
+                min_mos_m: r.min_mos_m,
+                max_load_imbalance: r.max_load_imbalance,
+            })
+            .collect();
+        let doc = format!("{md}\n{}\n", summary(&rows, wheel_diameter_m));
+        hwlv_viewer::record_sweep(path, &points, &doc)?;
+    }
+    if args.json {
+        let highest = highest_climbed(&rows);
+        writeln!(
+            out,
+            "{}",
+            json!({
+                "wheel_diameter_m": wheel_diameter_m,
+                "highest_climbed_m": highest,
+                "highest_climbed_wheel_diameters": highest.map(|h| h / wheel_diameter_m),
+                "recording": recording.map(|p| p.display().to_string()),
+                "heights": rows.iter().map(|r| json!({
+                    "height_m": r.height_m,
+                    "wheel_diameters": r.height_m / wheel_diameter_m,
+                    "success": r.success,
+                    "legs_climbed": r.legs_climbed,
+                    "climb_time_s": r.climb_time_s,
+                    "sim_time_s": r.sim_time_s,
+                    "min_mos_m": r.min_mos_m,
+                    "max_load_imbalance": r.max_load_imbalance,
+                    "link_contact_ticks": r.link_contact_ticks,
+                    "wall_time_s": r.wall_time_s,
+                    "reason": r.reason,
+                })).collect::<Vec<_>>(),
+            })
+        )?;
+    } else {
+        write!(out, "{md}")?;
+        writeln!(out, "{}", summary(&rows, wheel_diameter_m))?;
+        if let Some(p) = recording {
+            writeln!(
+                out,
+                "Recording: {} (open it with `rerun {}`)",
+                p.display(),
+                p.display()
+            )?;
+        }
+    }
+    Ok(())
+}

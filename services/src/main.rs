@@ -1,5 +1,0 @@
-//! `hwlv`: the command-line entry point. See `hwlv --help`.
-
-fn main() -> std::process::ExitCode {
-    hwlv_services::cli::main()
-}
