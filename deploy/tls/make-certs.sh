@@ -4,7 +4,7 @@
 #
 #   deploy/tls/make-certs.sh DIR [NAME...]
 #
-# Default names: router plant sensing leg-control planner logger. Each certificate is valid for
+# Default names: router plant sensing leg_control planner logger. Each certificate is valid for
 # localhost and 127.0.0.1, plus the addresses in HWLV_TLS_SAN (e.g.
 # HWLV_TLS_SAN="IP:10.0.0.1,DNS:robot-a"), for TLS server and client use. An existing CA in DIR
 # is kept (so more names can be added later). Test certificates: keep real keys off the repo.
@@ -12,7 +12,7 @@ set -euo pipefail
 dir=${1:?usage: make-certs.sh DIR [NAME...]}
 shift
 names=("$@")
-[ ${#names[@]} -gt 0 ] || names=(router plant sensing leg-control planner logger)
+[ ${#names[@]} -gt 0 ] || names=(router plant sensing leg_control planner logger)
 command -v openssl >/dev/null || { echo "make-certs.sh: needs openssl" >&2; exit 1; }
 mkdir -p "$dir"
 cd "$dir"

@@ -18,13 +18,13 @@ mod wire;
 
 pub use error::DecodeError;
 
-use crate::keys::RobotId;
 use crate::messages::{
     truncate_to_char_boundary, Barrier, Contact, GroundTruth, Header, Imu, JointTargets,
     LegCommand, LegCommands, LegId, LegJointTarget, LegReading, LegSensing, LegTruth, Message,
     MessageKind, Phase, PlannerStatus, Pose, SensingState, SensorReadings, WheelCommand,
     MAX_EVENT_BYTES,
 };
+use crate::robot_id::RobotId;
 use fields as f;
 use wire::{Reader, Writer};
 

@@ -22,6 +22,7 @@ mod batch;
 mod codec;
 mod keys;
 mod messages;
+mod robot_id;
 mod seq;
 
 pub use batch::{batch_frames, BatchError, LogBatchWriter, BATCH_MAGIC, BATCH_PREFIX_LEN};
@@ -30,14 +31,14 @@ pub use codec::{
     PROTOCOL_VERSION,
 };
 pub use keys::{
-    alive_key, alive_pattern, all_key, log_pattern, RobotId, RobotIdError, Service, Stream,
-    KEY_ROOT, LOG_CHUNK,
+    alive_key, alive_pattern, all_key, log_pattern, Service, Stream, KEY_ROOT, LOG_CHUNK,
 };
 pub use messages::{
     Barrier, Contact, GroundTruth, Header, Imu, JointTargets, LegCommand, LegCommands, LegId,
     LegJointTarget, LegReading, LegSensing, LegTruth, Link, Message, MessageKind, ParseNameError,
     Phase, PlannerStatus, Pose, SensingState, SensorReadings, WheelCommand, MAX_EVENT_BYTES,
 };
+pub use robot_id::{RobotId, RobotIdError};
 pub use seq::{SeqCounts, SeqFilter, Verdict};
 
 /// The example messages of `tests/common` (shared with the integration tests).

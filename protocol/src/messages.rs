@@ -11,7 +11,7 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
-use crate::keys::RobotId;
+use crate::robot_id::RobotId;
 
 /// Largest [`PlannerStatus::event`] text, in bytes of UTF-8.
 pub const MAX_EVENT_BYTES: usize = 256;

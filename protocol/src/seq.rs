@@ -128,7 +128,7 @@ impl SeqFilter {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
-    use crate::keys::RobotId;
+    use crate::robot_id::RobotId;
 
     fn h(seq: u64) -> Header {
         Header::new(RobotId::new("r").unwrap(), seq, seq * 1_000_000)

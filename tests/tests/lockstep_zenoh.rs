@@ -539,7 +539,7 @@ async fn delayed_and_reordered_messages_are_late_never_out_of_order() {
         r.stale_holds,
         stale("sensing"),
         stale("plant"),
-        stale("leg-control"),
+        stale("leg_control"),
         r.wall_time_s,
         b.wall_time_s
     );

@@ -2,7 +2,7 @@
 
 use std::fmt;
 
-use crate::keys::RobotIdError;
+use crate::robot_id::RobotIdError;
 
 /// Why [`decode`](crate::decode) or [`peek_header`](crate::peek_header) refused a frame.
 ///

@@ -32,7 +32,7 @@ fn secured_router(dir: &Path, port: u16) -> Guard {
             "router",
             "plant",
             "sensing",
-            "leg-control",
+            "leg_control",
             "planner",
             "logger",
             "intruder",
@@ -145,10 +145,10 @@ fn only_leg_control_may_command_the_joints_and_only_the_planner_the_legs() {
             }
         };
         let (_p, _ps, at_plant) = listen("plant", proto::Stream::JointTargets).await;
-        let (_l, _ls, at_legs) = listen("leg-control", proto::Stream::LegCommands).await;
+        let (_l, _ls, at_legs) = listen("leg_control", proto::Stream::LegCommands).await;
         // Each identity tries both streams, each with its own sequence numbers.
         let mut sessions = Vec::new();
-        for (k, name) in ["leg-control", "planner", "intruder", "plant"]
+        for (k, name) in ["leg_control", "planner", "intruder", "plant"]
             .into_iter()
             .enumerate()
         {
@@ -208,7 +208,7 @@ fn the_services_run_their_loop_through_the_secured_router() {
         format!(
             "[zenoh]\nmode = \"client\"\nconnect = [\"quic/localhost:{port}\"]\ntls_dir = \"certs\"\n\
              [[service]]\nname = \"plant\"\nargs = [\"--step-height\", \"0.08\", \"--seconds\", \"3\", \"--json\"]\n\
-             [[service]]\nname = \"sensing\"\n[[service]]\nname = \"leg-control\"\n\
+             [[service]]\nname = \"sensing\"\n[[service]]\nname = \"leg_control\"\n\
              [[service]]\nname = \"planner\"\n[[service]]\nname = \"logger\"\n"
         ),
     )

@@ -149,7 +149,7 @@ fn three_hosts_climb_and_hold_through_a_cut_link() {
     let host_b = file(
         "host-b.toml",
         "10.77.1.1",
-        "[[service]]\nname = \"sensing\"\n[[service]]\nname = \"leg-control\"\nstate = \"leg-control.json\"\n",
+        "[[service]]\nname = \"sensing\"\n[[service]]\nname = \"leg_control\"\nstate = \"leg_control.json\"\n",
     );
     let host_c = file(
         "host-c.toml",

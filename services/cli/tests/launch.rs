@@ -40,8 +40,8 @@ args = [{plant_args}]
 name = "sensing"
 
 [[service]]
-name = "leg-control"
-state = "leg-control.json"
+name = "leg_control"
+state = "leg_control.json"
 
 [[service]]
 name = "planner"
@@ -99,7 +99,7 @@ fn services_killed_mid_climb_are_restarted_and_the_climb_succeeds() {
     let watch = watch_status(&format!("tcp/127.0.0.1:{port}"));
     let rx = &watch.rx;
     // Kill one service while each of the first three legs presses the face.
-    let victims = ["leg-control", "sensing", "planner"];
+    let victims = ["leg_control", "sensing", "planner"];
     let mut killed = 0;
     let t0 = Instant::now();
     while killed < victims.len() {

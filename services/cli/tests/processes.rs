@@ -153,7 +153,7 @@ fn endpoints() -> Vec<String> {
 /// Sensing, planner and leg control as processes, each listening on its endpoint and linked to
 /// the ones before it.
 fn start_chain(eps: &[String], json: bool) -> Vec<Guard> {
-    ["sensing", "planner", "leg-control"]
+    ["sensing", "planner", "leg_control"]
         .into_iter()
         .enumerate()
         .map(|(i, name)| service(&service_args(eps, i + 1, name, json)))
@@ -304,7 +304,7 @@ async fn bad_payloads_on_every_key_are_refused_counted_and_change_nothing() {
         "one report per kind: {plant_err}"
     );
     // Each other service prints what it refused when it stops, and reported each kind once.
-    for (g, name) in others.iter_mut().zip(["sensing", "planner", "leg-control"]) {
+    for (g, name) in others.iter_mut().zip(["sensing", "planner", "leg_control"]) {
         let out = stop(g, name);
         let stdout = String::from_utf8_lossy(&out.stdout);
         let stderr = String::from_utf8_lossy(&out.stderr);
@@ -416,7 +416,7 @@ async fn duplicated_and_reordered_messages_execute_once_in_order() {
     for (g, (name, keys)) in others.iter_mut().zip([
         ("sensing", vec!["plant/sensors"]),
         ("planner", vec!["sensing/state"]),
-        ("leg-control", vec!["sensing/state", "planner/leg_commands"]),
+        ("leg_control", vec!["sensing/state", "planner/leg_commands"]),
     ]) {
         let out = stop(g, name);
         let counts: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();

@@ -249,7 +249,7 @@ fn keep_newest(slot: &mut Option<proto::Barrier>, b: proto::Barrier) {
     }
 }
 
-/// The time step of each leg-control step, from the sim times of the sensing states it answers:
+/// The time step of each leg control step, from the sim times of the sensing states it answers:
 /// the first steps by one plant tick (as in the direct loop), each later one by the sim time
 /// since the newest state before it (an older one by zero). A state the plant republished at
 /// start-up (the same sim time under the next sequence number) steps by zero and moves nothing,

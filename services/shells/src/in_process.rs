@@ -164,7 +164,7 @@ pub async fn run_robot(
             start_planner(&planner_s, config, &robot, faults, stop_rx.clone(), None).await?,
         ),
         (
-            "leg-control",
+            "leg_control",
             start_leg_control(&control_s, config, &robot, faults, stop_rx.clone(), None).await?,
         ),
     ];

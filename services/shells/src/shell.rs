@@ -226,7 +226,7 @@ pub async fn start_leg_control(
     let shell = LegControlShell {
         core,
         checkpoint: saved.map(|s| Checkpoint::new(&s.path)),
-        inbox: Inbox::new("leg-control", robot),
+        inbox: Inbox::new("leg_control", robot),
         pairing: CommandPairing::with_stale(config.control.command_stale_s),
         barriers: BarrierJoin::default(),
         clock: StateClock::default(),

@@ -303,7 +303,7 @@ pub(crate) async fn spawn_responder(
         }
         let responder = std::sync::Arc::new(std::sync::Mutex::new(Responder {
             input,
-            inbox: Inbox::new(inbox_name(service), &robot),
+            inbox: Inbox::new(service.as_str(), &robot),
             outs,
             handle,
         }));
@@ -342,12 +342,4 @@ pub(crate) async fn spawn_responder(
         let _ = lock(&responder).hand_over(true);
         counts(&responder)
     }))
-}
-
-/// The name a service's [`Inbox`] reports under.
-fn inbox_name(s: proto::Service) -> &'static str {
-    match s {
-        proto::Service::LegControl => "leg-control",
-        other => other.as_str(),
-    }
 }

@@ -111,7 +111,7 @@ pub(super) fn services_as_processes(
     };
     // Stopped however this ends (SIGTERM, then SIGKILL after 5 s).
     let mut others = Children(Vec::new());
-    for (name, i) in [("sensing", 1), ("planner", 2), ("leg-control", 3)] {
+    for (name, i) in [("sensing", 1), ("planner", 2), ("leg_control", 3)] {
         others
             .0
             .push(command(name, i).stdout(Stdio::null()).spawn()?);

@@ -6,6 +6,7 @@ use std::time::Duration;
 use clap::Args;
 
 use hwlv_model::Config;
+use hwlv_protocol as proto;
 use hwlv_shells::clock::Clock;
 use hwlv_shells::faults::Faults;
 use hwlv_shells::wire::FaultLayer;
@@ -150,4 +151,43 @@ pub fn runtime() -> Result<tokio::runtime::Runtime, CliError> {
         .worker_threads(2)
         .enable_all()
         .build()?)
+}
+
+/// A service named on the command line or in a launch file, spelled as in the keys
+/// (`leg_control`); `leg-control` is taken too, with a note on standard error.
+pub fn service_arg(name: &str) -> Result<proto::Service, String> {
+    if let Ok(s) = name.parse::<proto::Service>() {
+        return Ok(s);
+    }
+    match name.replace('-', "_").parse::<proto::Service>() {
+        Ok(s) => {
+            eprintln!(
+                "note: the service {name:?} is spelled {:?}, as in the keys; taking it as that",
+                s.as_str()
+            );
+            Ok(s)
+        }
+        Err(_) => {
+            let names: Vec<&str> = proto::Service::ALL.iter().map(|s| s.as_str()).collect();
+            Err(format!(
+                "unknown service {name:?}: one of {}",
+                names.join(", ")
+            ))
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_service_is_named_as_in_the_keys_and_leg_control_either_way() {
+        assert_eq!(service_arg("leg_control"), Ok(proto::Service::LegControl));
+        assert_eq!(service_arg("leg-control"), Ok(proto::Service::LegControl));
+        assert_eq!(service_arg("planner"), Ok(proto::Service::Planner));
+        let e = service_arg("planer").unwrap_err();
+        assert!(e.contains("\"planer\"") && e.contains("leg_control"), "{e}");
+    }
 }

@@ -26,7 +26,7 @@
 //! max_restarts = 10               # per service; past it the launch stops everything, status 1
 //!
 //! [[service]]
-//! name = "planner"                # router, plant, sensing, leg-control, planner, logger
+//! name = "planner"                # router, plant, sensing, leg_control, planner, logger
 //! state = "/var/lib/hwlv/planner.json"   # planner, leg control: where it saves its state
 //! args = ["--json"]               # more arguments for this service
 //! # connect, listen, mode, zenoh_config: this service's own session settings
@@ -108,7 +108,7 @@ impl Default for RestartSection {
     }
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct ServiceEntry {
     name: String,
@@ -134,15 +134,6 @@ struct LaunchFile {
     #[serde(default)]
     service: Vec<ServiceEntry>,
 }
-
-const SERVICES: [&str; 6] = [
-    "router",
-    "plant",
-    "sensing",
-    "leg-control",
-    "planner",
-    "logger",
-];
 
 /// One service of the launch: how to start it, and how it is doing.
 #[derive(Debug)]
@@ -214,18 +205,19 @@ fn plan(
     let mut out = Vec::new();
     for (i, s) in file.service.iter().enumerate() {
         let at = format!("service {} ({:?})", i + 1, s.name);
-        if !SERVICES.contains(&s.name.as_str()) {
-            return Err(bad_input(anyhow!(
-                "{at}: unknown service; one of {}",
-                SERVICES.join(", ")
-            )));
+        let mut s = s.clone();
+        if s.name != "router" {
+            let service = super::common::service_arg(&s.name)
+                .map_err(|e| bad_input(anyhow!("{at}: {e}, or router")))?;
+            s.name = service.as_str().to_string();
         }
+        let s = &s;
         if !seen.insert(s.name.clone()) {
             return Err(bad_input(anyhow!(
                 "{at}: listed twice (one process per service per host)"
             )));
         }
-        if s.state.is_some() && !["planner", "leg-control"].contains(&s.name.as_str()) {
+        if s.state.is_some() && !["planner", "leg_control"].contains(&s.name.as_str()) {
             return Err(bad_input(anyhow!(
                 "{at}: `state` is for the planner and leg control only"
             )));

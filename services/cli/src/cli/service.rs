@@ -1,4 +1,4 @@
-//! `hwlv service plant|sensing|leg-control|planner|logger`: one service as its own process, with
+//! `hwlv service plant|sensing|leg_control|planner|logger`: one service as its own process, with
 //! its own zenoh session. The flags every service shares come first (as zenoh's own examples
 //! share `CommonArgs`); the plant also takes the run's scenario.
 //!
@@ -28,15 +28,6 @@ use hwlv_shells::recording::open_recorder;
 use hwlv_shells::shell::{start_leg_control, start_logger, start_planner, start_sensing};
 use hwlv_shells::wire::fault_counts;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum ServiceName {
-    Plant,
-    Sensing,
-    LegControl,
-    Planner,
-    Logger,
-}
-
 /// The flags every service takes.
 #[derive(Clone, Debug, Args)]
 pub struct CommonArgs {
@@ -59,7 +50,7 @@ pub struct CommonArgs {
     #[arg(long, value_enum, default_value_t = PeerOrClient::Peer)]
     pub mode: PeerOrClient,
     /// Mutual TLS with the certificates of `deploy/tls/make-certs.sh` in DIR: `ca.pem` and this
-    /// service's own `NAME.pem`, `NAME-key.pem` (NAME: plant, sensing, leg-control, planner,
+    /// service's own `NAME.pem`, `NAME-key.pem` (NAME: plant, sensing, leg_control, planner,
     /// logger), by which the router's access control knows it. Endpoints are then `tls/...`.
     #[arg(long, value_name = "DIR")]
     pub tls_dir: Option<PathBuf>,
@@ -75,8 +66,9 @@ pub enum PeerOrClient {
 #[derive(Debug, Args)]
 pub struct ServiceArgs {
     /// Which service to run.
-    #[arg(value_enum)]
-    pub service: ServiceName,
+    /// plant, sensing, leg_control, planner or logger (the names of the keys).
+    #[arg(value_parser = super::common::service_arg)]
+    pub service: proto::Service,
     #[command(flatten)]
     pub common: CommonArgs,
     /// The plant's run.
@@ -104,7 +96,7 @@ pub struct ServiceArgs {
 
 /// The zenoh configuration of one service: a file, or a peer or client with multicast scouting
 /// off on the given endpoints (with mutual TLS under `--tls-dir`).
-fn zenoh_config(common: &CommonArgs, service: ServiceName) -> Result<zenoh::Config, CliError> {
+fn zenoh_config(common: &CommonArgs, service: proto::Service) -> Result<zenoh::Config, CliError> {
     let mut c = flag_config(common)?;
     if let Some(dir) = &common.tls_dir {
         if common.zenoh_config.is_some() {
@@ -112,10 +104,7 @@ fn zenoh_config(common: &CommonArgs, service: ServiceName) -> Result<zenoh::Conf
                 "--tls-dir and --zenoh-config: put the TLS settings in the file"
             )));
         }
-        let name = service
-            .to_possible_value()
-            .map_or_else(String::new, |v| v.get_name().to_string());
-        hwlv_shells::net::with_tls(&mut c, dir, &name).map_err(bad_input)?;
+        hwlv_shells::net::with_tls(&mut c, dir, service.as_str()).map_err(bad_input)?;
     }
     Ok(c)
 }
@@ -173,7 +162,7 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
     let robot = proto::RobotId::new(config.robot.id.clone()).map_err(bad_input)?;
     let zc = zenoh_config(&args.common, args.service)?;
     let terrain = match args.service {
-        ServiceName::Plant | ServiceName::Logger => Some(args.scenario.terrain(&config)?),
+        proto::Service::Plant | proto::Service::Logger => Some(args.scenario.terrain(&config)?),
         _ => None,
     };
     let mut sinks = Vec::new();
@@ -183,14 +172,14 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
     if let Some(u) = &args.viewer {
         sinks.push(hwlv_viewer::Sink::Viewer(u.clone()));
     }
-    if !sinks.is_empty() && args.service != ServiceName::Logger {
+    if !sinks.is_empty() && args.service != proto::Service::Logger {
         return Err(bad_input(anyhow!(
             "--out and --viewer are flags of the logger, not of the {:?} service",
             args.service
         )));
     }
     if args.state.is_some()
-        && ![ServiceName::Planner, ServiceName::LegControl].contains(&args.service)
+        && ![proto::Service::Planner, proto::Service::LegControl].contains(&args.service)
     {
         return Err(bad_input(anyhow!(
             "--state and --resume are flags of the planner and leg control, not of the {:?} service",
@@ -226,7 +215,7 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
             .map_err(|e| anyhow!("opening the zenoh session: {e}"))?;
         let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
         let result = match args.service {
-            ServiceName::Plant => {
+            proto::Service::Plant => {
                 let sc = &args.scenario;
                 let terrain = terrain.as_ref().ok_or_else(|| anyhow!("no terrain"))?;
                 let interrupt = Interrupt::new();
@@ -253,7 +242,7 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
                     None,
                 )
             }
-            ServiceName::Logger => {
+            proto::Service::Logger => {
                 let task = start_logger(&session, Logger::new(robot.clone(), recorder), stop_rx)
                     .await?;
                 shutdown_signal().await?;
@@ -279,10 +268,10 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
             }
             other => {
                 let task = match other {
-                    ServiceName::Sensing => {
+                    proto::Service::Sensing => {
                         start_sensing(&session, &config, &robot, &faults, stop_rx).await?
                     }
-                    ServiceName::Planner => {
+                    proto::Service::Planner => {
                         start_planner(&session, &config, &robot, &faults, stop_rx, saved.as_ref())
                             .await?
                     }
@@ -306,7 +295,7 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
                     if args.json {
                         let mut j = super::climb::inputs_json(&c.inbox);
                         j["faults"] = super::climb::faults_json(&faults);
-                        if other == ServiceName::LegControl {
+                        if other == proto::Service::LegControl {
                             j["held_commands"] = json!(c.held_commands);
                             j["stale_holds"] = json!(c.stale_holds);
                         }
@@ -316,7 +305,7 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
                         for line in super::climb::faults_lines(&faults) {
                             writeln!(out, "{line}")?;
                         }
-                        if other == ServiceName::LegControl {
+                        if other == proto::Service::LegControl {
                             writeln!(
                                 out,
                                 "answered with held commands: {}; holding the posture, commands stale: {}",

@@ -138,14 +138,19 @@ pub struct GaitPlanner {
     driven_m: f64,
     /// The mean wheel travel when this drive began, m.
     drive_start_travel_m: Option<f64>,
-    /// How long each leg's step flag has been up while driving, s.
-    flagged_s: [f64; 4],
     /// A safe hold on the drives' watchdog: the phase it suspended and the sim time it began.
     suspended: Option<(Phase, f64)>,
     /// Sim time spent in safe holds, s: the planner's clock (`now`) stands still in them, so
     /// every motion and wait resumes where it stopped.
     paused_s: f64,
     last_sim_s: f64,
+    /// The last state's sim time, ns: each step's [`dt_s`](Self::dt_s) is measured from it.
+    #[serde(default)]
+    last_sim_ns: u64,
+    /// This step's time since the last state, s, from the states' sim times (as leg control
+    /// steps); one tick after a restart or a gap in the inputs, where time unseen is not planned.
+    #[serde(skip)]
+    dt_s: f64,
     /// Whether it has stepped on any state (the first state's sim time is no gap).
     #[serde(default)]
     stepped: bool,
@@ -271,12 +276,13 @@ impl GaitPlanner {
             pending_event: None,
             failure: None,
             done_drive_until: None,
-            flagged_s: [0.0; 4],
             driven_m: 0.0,
             drive_start_travel_m: None,
             suspended: None,
             paused_s: 0.0,
             last_sim_s: 0.0,
+            last_sim_ns: 0,
+            dt_s: 0.0,
             stepped: false,
             trim_moving: false,
             cog_hold_m: Vector2::zeros(),
@@ -363,9 +369,6 @@ impl GaitPlanner {
 
     fn enter(&mut self, phase: Phase, note: impl Into<String>) {
         let note = note.into();
-        if phase == Phase::Driving {
-            self.flagged_s = [0.0; 4];
-        }
         if phase == Phase::StepDetected {
             self.plan_move_m = None;
         }
@@ -479,9 +482,16 @@ impl GaitPlanner {
         let gap = sim_s - self.last_sim_s;
         // Inputs that stopped coming (sensing's link or process stalled, readings lost): the
         // gap is a hold, as the drives held meanwhile; nothing is planned for time unseen.
-        let stale =
-            std::mem::replace(&mut self.stepped, true) && gap > self.config.planner.input_stale_s;
+        let was_stepped = std::mem::replace(&mut self.stepped, true);
+        let stale = was_stepped && gap > self.config.planner.input_stale_s;
         let tick = self.config.sim.time_step_s;
+        let since_ns = s.header.sim_time_ns.saturating_sub(self.last_sim_ns);
+        self.dt_s = if restored || stale || !was_stepped {
+            tick
+        } else {
+            since_ns as f64 / 1e9
+        };
+        self.last_sim_ns = self.last_sim_ns.max(s.header.sim_time_ns);
         let holding = self.suspended.is_some() || self.hold_begins(s);
         if holding {
             self.paused_s += gap.max(0.0);
@@ -712,7 +722,7 @@ impl GaitPlanner {
                 }
             }
         }
-        let dt = self.config.sim.time_step_s;
+        let dt = self.dt_s;
         for axis in 0..2 {
             let e = cog[axis] - target[axis];
             if e.abs() <= g.cog_hold_deadband_m {
@@ -745,7 +755,7 @@ impl GaitPlanner {
         if *v == Vector2::zeros() && relief.iter().all(|r| *r == 0.0) {
             return cmds;
         }
-        let dt = self.config.sim.time_step_s;
+        let dt = self.dt_s;
         self.trim_moving = true;
         // The free leg keeps its place over the ground (where it is to land): in {P} its target
         // moves against the chassis.
@@ -785,7 +795,7 @@ impl GaitPlanner {
         if g.relief_gain_m_per_n_s == 0.0 {
             return relief;
         }
-        let dt = self.config.sim.time_step_s;
+        let dt = self.dt_s;
         let alpha = low_pass_alpha(dt, g.relief_filter_s);
         let known: Vec<f64> = forces.iter().flatten().map(|f| f[1]).collect();
         let (fy, mean): (Vec<f64>, f64) = match forces.len() - known.len() {
@@ -1001,25 +1011,13 @@ impl GaitPlanner {
             }
             return drive;
         }
-        // The flag must stay up for the hold time while the planner drives: forces left over
-        // from the last manoeuvre, or the first spin-up, are not a step.
-        let dt = self.config.sim.time_step_s;
-        for l in LegId::ALL {
-            let i = l.index();
-            self.flagged_s[i] = if s.legs[i].step_detected {
-                self.flagged_s[i] + dt
-            } else {
-                0.0
-            };
-        }
-        let hold = self.config.detection.hold_s;
         if self.now - self.phase_t0 < g.detect_after_s {
             return drive;
         }
         // Front legs first, then the rear legs (section V).
         let found = LegId::ALL
             .into_iter()
-            .find(|l| self.may_detect(*l) && self.flagged_s[l.index()] >= hold);
+            .find(|l| self.may_detect(*l) && s.legs[l.index()].step_detected);
         if let Some(leg) = found {
             self.lifted = Some(leg);
             self.targets = [None; 4];
@@ -1045,11 +1043,10 @@ impl GaitPlanner {
         if t < g.stop_s {
             // Only a leg that may meet the step now can be at its face: a rear leg reading a
             // push while the front legs climb feels the traction stored in the stance.
-            let threshold = self.config.detection.force_x_threshold_n;
             let may: [bool; 4] = LegId::ALL.map(|l| self.may_detect(l));
             for i in (0..4).filter(|i| may[*i]) {
                 let fx = s.legs[i].force_world_n[0];
-                if fx < -0.5 * threshold {
+                if fx < -g.face_force_n {
                     self.face_x[i] = Some(s.legs[i].ankle_platform_m[0]);
                     self.face_fx[i] = self.face_fx[i].min(fx);
                 }
@@ -1512,7 +1509,7 @@ impl GaitPlanner {
         let Some(leg) = self.lifted else {
             return self.hold_all();
         };
-        let dt = self.config.sim.time_step_s;
+        let dt = self.dt_s;
         let alpha = low_pass_alpha(dt, g.force_filter_s);
         self.fx_filtered += alpha * (s.legs[leg.index()].force_world_n[0] - self.fx_filtered);
         let fx = self.fx_filtered;
@@ -2261,7 +2258,7 @@ impl GaitPlanner {
         let loads: [f64; 4] = std::array::from_fn(|i| self.load_n(s, LegId::ALL[i]));
         let mean = loads.iter().sum::<f64>() / 4.0;
         let worst = loads.iter().map(|f| (f - mean).abs()).fold(0.0, f64::max);
-        let dt = self.config.sim.time_step_s;
+        let dt = self.dt_s;
         self.released_s = if worst <= g.level_tolerance * mean {
             self.released_s + dt
         } else {
