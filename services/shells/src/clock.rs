@@ -60,8 +60,8 @@ async fn wait_for_loop(mut alive: watch::Receiver<Alive>, bound: Duration) -> an
     }
 }
 
-/// How long the plant waits at its start for a recorder of its ground truth (the logger), so
-
+/// What became of the answer the lockstep plant waits for.
+// The large variant is the common one (every tick): boxing it would allocate per message.
 #[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq)]
 pub enum Answer {

@@ -33,9 +33,6 @@ impl TargetDelay {
     }
 }
 
-/// What became of the answer the lockstep plant waits for.
-// The large variant is the common one (every tick): boxing it would allocate per message.
-
 /// A direct run: the report, and the plant and planner as they ended (for tests).
 pub struct DirectRun {
     pub report: RunReport,

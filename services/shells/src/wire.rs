@@ -132,6 +132,8 @@ pub(crate) async fn wait_matched_for(p: &zenoh::pubsub::Publisher<'_>, bound: Du
     }
     false
 }
+
+/// How long the plant waits at its start for a recorder of its ground truth (the logger), so
 /// that the recording has every tick; it starts without one after that.
 pub const RECORDER_WAIT: Duration = Duration::from_secs(3);
 
