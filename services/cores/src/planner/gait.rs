@@ -2204,9 +2204,8 @@ impl GaitPlanner {
     }
 
     /// Posture after a climb: the legs to their nominal depths, then the loads evened out (a
-    /// four-wheel stance is statically indeterminate: a leg a few mm long carries more).
-    /// (Evening them out before the chassis re-centres too was tried: at 0.16 m the robot then
-    /// tipped over in this phase, or lost its margin at 0.10-0.16 m.)
+    /// four-wheel stance is statically indeterminate: a leg a few mm long carries more). They are
+    /// evened out only after the chassis re-centres: before it, a 0.16 m climb tips over here.
     fn posture_adjust(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
         let g = self.config.gait.clone();
         if self.stage == 0 {
