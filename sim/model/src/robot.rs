@@ -8,6 +8,9 @@ use crate::kinematics::{JointAngles, JointLimits, KneeBend, LegGeometry};
 use crate::sensor::ForceSensor;
 use crate::LegId;
 
+/// How far above the ground the wheels start, m: the robot is placed just clear of it.
+pub const START_CLEARANCE_M: f64 = 1e-4;
+
 /// Where a leg's link masses sit, in {P}, for one posture.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LegMassPoints {

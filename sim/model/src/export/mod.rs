@@ -18,7 +18,7 @@ use std::fmt;
 
 use nalgebra::Vector3;
 
-use crate::robot::RobotModel;
+use crate::robot::{RobotModel, START_CLEARANCE_M};
 use crate::LegId;
 
 mod chain;
@@ -46,9 +46,6 @@ pub const LINKS: [&str; 6] = [
 /// The MuJoCo anchor script (`anchor/mujoco_bench.py`), which times MuJoCo on [`mjcf`]'s model.
 pub const MUJOCO_ANCHOR_PY: &str = include_str!("../../anchor/mujoco_bench.py");
 
-/// How far above the ground the wheels start, m: the plant's clearance.
-pub const STAND_CLEARANCE_M: f64 = 1e-4;
-
 /// The name of joint `k` (0 to 5, [`JOINTS`]) of `leg`, such as `leg1_abd`.
 pub fn joint_name(leg: LegId, k: usize) -> String {
     format!("{}_{}", leg.as_str(), JOINTS[k])
@@ -60,14 +57,14 @@ pub fn link_name(leg: LegId, k: usize) -> String {
 }
 
 /// The chassis height at which the plant starts the robot on flat ground: the nominal wheels
-/// [`STAND_CLEARANCE_M`] above z = 0.
+/// [`START_CLEARANCE_M`] above z = 0.
 pub fn stand_height_m(model: &RobotModel) -> f64 {
     let lowest = model
         .nominal_ankles()
         .iter()
         .map(|a| a.z)
         .fold(f64::INFINITY, f64::min);
-    model.wheel_radius_m - lowest + STAND_CLEARANCE_M
+    model.wheel_radius_m - lowest + START_CLEARANCE_M
 }
 
 /// A number as the XML files write it: the shortest decimal that reads back as the same f64,
@@ -114,7 +111,7 @@ mod tests {
         let z0 = stand_height_m(&model);
         for a in model.nominal_ankles() {
             let bottom = z0 + a.z - model.wheel_radius_m;
-            assert!((bottom - STAND_CLEARANCE_M).abs() < 1e-12, "{bottom}");
+            assert!((bottom - START_CLEARANCE_M).abs() < 1e-12, "{bottom}");
         }
     }
 

@@ -66,7 +66,7 @@ impl Plant {
             .iter()
             .map(|a| terrain.height_at(a.x))
             .fold(0.0, f64::max);
-        let z0 = under - lowest + model.wheel_radius_m + 1e-4;
+        let z0 = under - lowest + model.wheel_radius_m + hwlv_model::robot::START_CLEARANCE_M;
         let world_from_platform = Isometry3::translation(0.0, 0.0, z0);
         let half = model.chassis_size_m / 2.0;
         let chassis = bodies.insert(
