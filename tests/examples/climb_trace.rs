@@ -54,8 +54,8 @@ fn main() {
     let dt = plant.time_step_s();
     let mut seen = 0;
     let mut last_contacts = 0;
-    let mut observer = ClimbObserver::new(plant.model().total_weight_n());
-    let mut whole = ClimbObserver::new(plant.model().total_weight_n());
+    let mut observer = ClimbObserver::new(plant.model().total_weight_n(), cfg.planner.max_tilt_deg);
+    let mut whole = ClimbObserver::new(plant.model().total_weight_n(), cfg.planner.max_tilt_deg);
     let mut previous_phase = hwlv_protocol::Phase::Idle;
     let mut ticks = 0u64;
     let mut devs: std::collections::BTreeMap<(usize, String), Vec<f64>> = Default::default();
@@ -82,7 +82,7 @@ fn main() {
         plant.set_targets(&delay.push(t.legs.clone()));
         plant.step();
         let truth = plant.truth();
-        observer.observe(status.phase, status.lifted_leg, &truth);
+        observer.observe(status.phase, &truth);
         if let Some(free) = status.lifted_leg {
             for l in LegId::ALL.into_iter().filter(|l| *l != free) {
                 let lim = plant.model().leg(l).limits[0];
@@ -132,7 +132,7 @@ fn main() {
             }
         }
         let before = whole.metrics().min_mos_m;
-        whole.observe(status.phase, status.lifted_leg, &truth);
+        whole.observe(status.phase, &truth);
         let after = whole.metrics().min_mos_m;
         if let Some(m) = after.filter(|m| *m < 0.02 && before != after) {
             println!(
@@ -280,7 +280,7 @@ fn main() {
                     previous_phase, m.min_mos_m, m.max_load_imbalance
                 );
             }
-            observer = ClimbObserver::new(plant.model().total_weight_n());
+            observer = ClimbObserver::new(plant.model().total_weight_n(), cfg.planner.max_tilt_deg);
             previous_phase = e.phase;
             let p = truth.chassis.position_m;
             let contacts: Vec<String> = LegId::ALL

@@ -10,7 +10,7 @@ use hwlv_sim::Terrain;
 /// The robot starts with its front wheels `distance` before the face of a `height` step.
 fn climb(config: &Config, height: f64, distance: f64, seconds: f64) -> DirectRun {
     let terrain = Terrain::step_ahead(config, height, distance);
-    run_direct(config, &terrain, seconds, 10.0).unwrap()
+    run_direct(config, config, &terrain, seconds, 10.0).unwrap()
 }
 
 /// Everything the issue asks of a successful climb, on ground truth.

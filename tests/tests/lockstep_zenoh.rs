@@ -31,6 +31,7 @@ async fn in_process(
         Duration::from_secs(bound_s),
         run_in_process(
             c,
+            c,
             terrain,
             InProcess::new(seconds, clock),
             logger,
@@ -49,7 +50,7 @@ async fn distributed_lockstep_matches_the_direct_loop() {
     let terrain = Terrain::with_step(c.terrain.ground_size_m, 0.5, 0.08, 2.0);
     let seconds = 6.0;
     let t0 = std::time::Instant::now();
-    let direct = run_direct(&c, &terrain, seconds, 0.0).unwrap().report;
+    let direct = run_direct(&c, &c, &terrain, seconds, 0.0).unwrap().report;
     let direct_wall = t0.elapsed().as_secs_f64();
     let robot = RobotId::new(c.robot.id.clone()).unwrap();
     let dir = std::env::temp_dir().join(format!("hwlv-lockstep-{}", std::process::id()));
@@ -404,7 +405,7 @@ async fn an_outage_of_joint_targets_mid_lift_holds_safely_then_the_climb_succeed
     let c = Config::default();
     let terrain = climb_terrain(&c, 0.12);
     // Where the first lift climbs, from the direct loop of the same cores.
-    let direct = run_direct(&c, &terrain, 40.0, 0.0).unwrap().report;
+    let direct = run_direct(&c, &c, &terrain, 40.0, 0.0).unwrap().report;
     let climb = direct
         .phases
         .iter()

@@ -27,7 +27,7 @@ fn a_recorded_run_reads_back_tick_for_tick() {
     let mut published_mos = Vec::new();
     let mut changes = 0usize;
     let mut last = None;
-    let run = run_direct_observed(&c, &terrain, 9.0, 0.0, |tick| {
+    let run = run_direct_observed(&c, &c, &terrain, 9.0, 0.0, |tick| {
         let status = tick.status;
         // The support polygon goes out in order around it (counter-clockwise), as drawn.
         let poly = &status.support_polygon_m;

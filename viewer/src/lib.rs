@@ -2,14 +2,17 @@
 //!
 //! The logger hands every message to a [`Recorder`], which writes it under the entity the
 //! [`Layout`] names, with the shapes of a [`RobotScene`]; [`inspect`] reads a recording back
-//! through the Rerun SDK's decoder; [`record_sweep`] writes a step-height sweep.
+//! through the Rerun SDK's decoder; [`record_sweep`] writes a step-height sweep and
+//! [`record_envelope`] a robustness envelope.
 
+pub mod envelope;
 mod inspect;
 mod layout;
 mod record;
 mod scene;
 mod sweep;
 
+pub use envelope::{record_envelope, EnvelopeAxis, EnvelopeCase, Outcome};
 pub use inspect::{
     inspect, EntityRows, InspectError, Inspection, LegPeaks, PhaseLine, RERUN_VERSION,
 };

@@ -6,6 +6,7 @@
 pub mod bench;
 pub mod cli;
 pub mod cold_build;
+pub mod envelope;
 pub mod error;
 pub mod measure;
 pub mod sweep;

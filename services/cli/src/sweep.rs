@@ -52,17 +52,32 @@ pub fn parse_heights(spec: &str) -> Result<Vec<f64>, String> {
         .collect())
 }
 
-/// One height of a sweep, judged on ground truth.
+/// One climb of a sweep or an envelope, judged on ground truth.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SweepRow {
     pub height_m: f64,
+    /// Every leg climbed, no fall, and a true margin of stability above 0 at every tick.
     pub success: bool,
+    /// How the robot fell, if it did (a failure that is not a fall ended safe).
+    pub fell: Option<String>,
     pub legs_climbed: u8,
     /// From the first step detection to the end, s of sim time (when it succeeded).
     pub climb_time_s: Option<f64>,
     pub sim_time_s: f64,
+    /// Least true MoS on three loaded wheels, and on four, m.
     pub min_mos_m: Option<f64>,
+    pub min_mos_four_m: Option<f64>,
+    /// Largest support-load deviation from W/3 where the chassis stood at its planned centre
+    /// of pressure, and on any tick on three wheels.
     pub max_load_imbalance: Option<f64>,
+    pub max_load_deviation_three: Option<f64>,
+    /// The planner's CoG estimate against the truth, m, and how far its MoS estimate exceeded
+    /// the true one, m.
+    pub max_cog_error_m: Option<f64>,
+    pub max_mos_overestimate_m: Option<f64>,
+    /// The least margin the planner estimated on three legs, m.
+    pub min_estimated_mos_m: Option<f64>,
+    pub max_tilt_deg: f64,
     /// Ticks on which a link other than a wheel touched the terrain.
     pub link_contact_ticks: u64,
     pub wall_time_s: f64,
@@ -71,7 +86,7 @@ pub struct SweepRow {
 }
 
 impl SweepRow {
-    fn from_report(height_m: f64, r: &RunReport, wall_time_s: f64) -> SweepRow {
+    pub fn from_report(height_m: f64, r: &RunReport, wall_time_s: f64) -> SweepRow {
         let reason = r.failure(height_m > 0.0);
         let detected = r.phases.iter().find(|p| p.phase == Phase::StepDetected);
         let done = r.phases.iter().rev().find(|p| p.phase == Phase::Done);
@@ -79,55 +94,72 @@ impl SweepRow {
             (true, Some(a), Some(b)) => Some(b.t_s - a.t_s),
             _ => None,
         };
+        let m = &r.metrics;
         SweepRow {
             height_m,
             success: reason.is_none(),
+            fell: m.fall.map(|f| f.to_string()),
             legs_climbed: r.legs_climbed,
             climb_time_s,
             sim_time_s: r.sim_time_s,
-            min_mos_m: r.metrics.min_mos_m,
-            max_load_imbalance: r.metrics.max_load_imbalance,
-            link_contact_ticks: r.metrics.non_wheel_contact_ticks,
+            min_mos_m: m.min_mos_m,
+            min_mos_four_m: m.min_mos_four_m,
+            max_load_imbalance: m.max_load_imbalance,
+            max_load_deviation_three: m.max_load_deviation_three,
+            max_cog_error_m: m.max_cog_error_m,
+            max_mos_overestimate_m: m.max_mos_overestimate_m,
+            min_estimated_mos_m: m.min_estimated_mos_m,
+            max_tilt_deg: m.max_tilt_deg,
+            link_contact_ticks: m.non_wheel_contact_ticks,
             wall_time_s,
             reason,
         }
     }
 }
 
-/// Climbs each height, `jobs` at a time (the robot starting `distance_m` before the face, at
-/// most `seconds` of sim time each), calling `done(row, finished, total)` as each ends. Rows in
-/// the order of `heights`.
-pub fn sweep(
-    config: &Config,
-    heights: &[f64],
+/// One climb to make: the controllers' and the plant's configurations and the step.
+#[derive(Clone, Debug)]
+pub struct ClimbCase {
+    pub config: Config,
+    pub plant: Config,
+    pub height_m: f64,
+}
+
+/// Climbs each case, `jobs` at a time, in the direct loop (the robot starting `distance_m`
+/// before the face, at most `seconds` of sim time each, then 10 s on: what the robot holds
+/// after the end must hold), calling `done(index, row, finished, total)` as each ends. Rows
+/// in the order of `cases`.
+pub fn run_cases(
+    cases: &[ClimbCase],
     distance_m: f64,
     seconds: f64,
     jobs: usize,
-    done: &(dyn Fn(&SweepRow, usize, usize) + Sync),
+    done: &(dyn Fn(usize, &SweepRow, usize, usize) + Sync),
 ) -> anyhow::Result<Vec<SweepRow>> {
     let next = AtomicUsize::new(0);
     let finished = AtomicUsize::new(0);
     // A climb that could not run (not one that failed: that is a row) ends the sweep: the
-    // workers take no further height, and the error is returned once the running ones end.
+    // workers take no further case, and the error is returned once the running ones end.
     let stop = AtomicBool::new(false);
     let rows: Mutex<Vec<Option<anyhow::Result<SweepRow>>>> =
-        Mutex::new((0..heights.len()).map(|_| None).collect());
+        Mutex::new((0..cases.len()).map(|_| None).collect());
     let worker = || loop {
         if stop.load(Ordering::Relaxed) {
             break;
         }
         let i = next.fetch_add(1, Ordering::Relaxed);
-        let Some(&h) = heights.get(i) else { break };
-        let terrain = Terrain::step_ahead(config, h, distance_m);
+        let Some(case) = cases.get(i) else { break };
+        let terrain = Terrain::step_ahead(&case.plant, case.height_m, distance_m);
         let t0 = Instant::now();
-        // 10 s on after the end: what the robot holds after it must hold.
-        let row = run_direct(config, &terrain, seconds, 10.0)
-            .map(|run| SweepRow::from_report(h, &run.report, t0.elapsed().as_secs_f64()));
+        let row = run_direct(&case.config, &case.plant, &terrain, seconds, 10.0).map(|run| {
+            SweepRow::from_report(case.height_m, &run.report, t0.elapsed().as_secs_f64())
+        });
         match &row {
             Ok(r) => done(
+                i,
                 r,
                 finished.fetch_add(1, Ordering::Relaxed) + 1,
-                heights.len(),
+                cases.len(),
             ),
             Err(_) => stop.store(true, Ordering::Relaxed),
         }
@@ -136,22 +168,46 @@ pub fn sweep(
         }
     };
     std::thread::scope(|s| {
-        for _ in 0..jobs.clamp(1, heights.len().max(1)) {
+        for _ in 0..jobs.clamp(1, cases.len().max(1)) {
             s.spawn(worker);
         }
     });
     let rows = rows
         .into_inner()
         .map_err(|_| anyhow::anyhow!("a sweep worker panicked"))?;
-    // Heights are taken in order, so those left untaken after an error all come after it: the
+    // Cases are taken in order, so those left untaken after an error all come after it: the
     // first error in order is the one returned.
     rows.into_iter()
-        .zip(heights)
-        .map(|(r, h)| {
+        .zip(cases)
+        .map(|(r, c)| {
+            let h = c.height_m;
             r.unwrap_or_else(|| Err(anyhow::anyhow!("the {h} m climb did not run")))
                 .map_err(|e| e.context(format!("the {h} m climb")))
         })
         .collect()
+}
+
+/// Climbs each height with the controllers on `config` and the plant on `plant`.
+pub fn sweep(
+    config: &Config,
+    plant: &Config,
+    heights: &[f64],
+    distance_m: f64,
+    seconds: f64,
+    jobs: usize,
+    done: &(dyn Fn(&SweepRow, usize, usize) + Sync),
+) -> anyhow::Result<Vec<SweepRow>> {
+    let cases: Vec<ClimbCase> = heights
+        .iter()
+        .map(|h| ClimbCase {
+            config: config.clone(),
+            plant: plant.clone(),
+            height_m: *h,
+        })
+        .collect();
+    run_cases(&cases, distance_m, seconds, jobs, &|_, r, n, t| {
+        done(r, n, t)
+    })
 }
 
 /// The highest step climbed (m), if any.
@@ -172,9 +228,17 @@ mod tests {
         let mut config = Config::default();
         config.robot.id = "not/one/chunk".into();
         let calls = AtomicUsize::new(0);
-        let e = sweep(&config, &[0.04, 0.08, 0.12], 0.3, 5.0, 1, &|_, _, _| {
-            calls.fetch_add(1, Ordering::Relaxed);
-        })
+        let e = sweep(
+            &config,
+            &config,
+            &[0.04, 0.08, 0.12],
+            0.3,
+            5.0,
+            1,
+            &|_, _, _| {
+                calls.fetch_add(1, Ordering::Relaxed);
+            },
+        )
         .unwrap_err();
         let e = format!("{e:#}");
         assert!(e.contains("the 0.04 m climb") && e.contains("robot"), "{e}");

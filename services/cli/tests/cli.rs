@@ -539,6 +539,88 @@ fn a_sweep_climbs_each_height_and_records_the_envelope() {
     assert!(leftovers.is_empty(), "{leftovers:?}");
 }
 
+/// `hwlv sweep --envelope`: the product of the axes, the plant's physics apart from the
+/// controllers' model, each case judged on ground truth; what the controllers must agree on is
+/// refused in a plant file, an envelope or a controller's command line.
+#[test]
+fn an_envelope_climbs_its_cases_with_the_plant_apart_and_refuses_what_must_agree() {
+    let plant = scratch("robot-id.toml", "[robot]\nid = \"other\"\n");
+    refused(
+        &[
+            "climb",
+            "--direct",
+            "--plant-config",
+            plant.to_str().unwrap(),
+        ],
+        &["robot.id", "robot id"],
+    );
+    let plant = scratch("legs.toml", "[leg]\nl2_m = 0.13\n");
+    refused(
+        &[
+            "climb",
+            "--direct",
+            "--plant-config",
+            plant.to_str().unwrap(),
+        ],
+        &["leg.l2_m", "geometry"],
+    );
+    let soft = scratch("soft.toml", "[servo]\nhip_kp_nm_per_rad = 160.0\n");
+    refused(
+        &[
+            "service",
+            "planner",
+            "--plant-config",
+            soft.to_str().unwrap(),
+        ],
+        &["only the plant"],
+    );
+    let bad = scratch(
+        "bad-envelope.toml",
+        "[[axis]]\nname = \"m\"\n[[axis.level]]\nname = \"long legs\"\nset = { \"plant.leg.l3_m\" = 0.2 }\n",
+    );
+    refused(
+        &["sweep", "--envelope", bad.to_str().unwrap(), "--no-file"],
+        &["bad-envelope.toml", "plant.leg.l3_m", "cannot differ"],
+    );
+    // Flat ground (short runs): the plant exact, and with softer servos and less friction.
+    let envelope = scratch(
+        "envelope.toml",
+        "seconds = 60.0\n[[axis]]\nname = \"height_m\"\nkey = \"step_height_m\"\nvalues = [0.0]\n\
+         [[axis]]\nname = \"plant\"\n[[axis.level]]\nname = \"exact\"\n[[axis.level]]\nname = \"soft\"\n\
+         set = { \"plant.servo.knee_kp_nm_per_rad\" = 160.0, \"plant.environment.ground_friction\" = 0.6 }\n",
+    );
+    let rrd = scratch("envelope.rrd", "");
+    std::fs::remove_file(&rrd).unwrap();
+    let o = hwlv(&[
+        "sweep",
+        "--envelope",
+        envelope.to_str().unwrap(),
+        "--json",
+        "--out",
+        rrd.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        (j["cases"].as_u64(), j["fell"].as_u64()),
+        (Some(2), Some(0)),
+        "{j}"
+    );
+    let results = j["results"].as_array().unwrap();
+    assert_eq!(results[1]["levels"]["plant"], "soft", "{j}");
+    for r in results {
+        assert_eq!(r["success"], true, "{r}");
+        assert!(
+            r["fell"].is_null() && r["min_mos_four_m"].as_f64().unwrap() > 0.1,
+            "{r}"
+        );
+        // The planner's own view of its CoG, against the truth.
+        assert!(r["max_cog_error_m"].as_f64().unwrap() < 0.01, "{r}");
+    }
+    assert_eq!(j["pass_rate"], 1.0);
+    assert!(std::fs::metadata(&rrd).unwrap().len() > 1000);
+}
+
 /// `hwlv bench --cold-build` checks its workspace before it measures anything (the other cases
 /// take minutes, the build twenty).
 #[test]

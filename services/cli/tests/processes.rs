@@ -217,7 +217,7 @@ async fn plant_process(ep: &str) -> (serde_json::Value, String) {
 fn assert_direct_phases(report: &serde_json::Value) {
     let c = Config::default();
     let terrain = Terrain::step_ahead(&c, 0.08, 0.3);
-    let direct = run_direct(&c, &terrain, 6.0, 0.0).unwrap().report;
+    let direct = run_direct(&c, &c, &terrain, 6.0, 0.0).unwrap().report;
     let ms = |t: f64| (t * 1e3).round() as u64;
     let expected: Vec<(u64, String)> = direct
         .phases

@@ -11,3 +11,5 @@ pub mod logger;
 pub mod metrics;
 pub mod planner;
 pub mod sensing;
+#[cfg(test)]
+mod testing;

@@ -274,8 +274,8 @@ pub async fn run_plant(
     let mut inbox = Inbox::new("plant", &robot);
     let mut answers = AnswerMatch::default();
     let mut report = RunReport::new();
-    let mut observer = ClimbObserver::new(plant.model().total_weight_n());
-    let mut lifted = None;
+    let mut observer =
+        ClimbObserver::new(plant.model().total_weight_n(), config.planner.max_tilt_deg);
     let mut readings = plant.sensors();
     wait_matched_for(&truth_out.log, RECORDER_WAIT).await;
     // The loop's services first. A service declares its token once it can serve, and the
@@ -468,11 +468,10 @@ pub async fn run_plant(
             let m = inbox.fresh(proto::Stream::PlannerStatus, &bytes);
             if let Some(proto::Message::PlannerStatus(st)) = m {
                 report.record(&st);
-                lifted = st.lifted_leg;
             }
         }
         if let proto::Message::GroundTruth(t) = &truth {
-            observer.observe(report.final_phase, lifted, t);
+            observer.observe(report.final_phase, t);
         }
         if matches!(
             report.final_phase,

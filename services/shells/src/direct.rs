@@ -11,7 +11,7 @@ use hwlv_sim::{Plant, Terrain};
 use crate::report::RunReport;
 use hwlv_cores::leg_control::{CommandPairing, LegControl};
 use hwlv_cores::metrics::ClimbObserver;
-use hwlv_cores::planner::GaitPlanner;
+use hwlv_cores::planner::{guard, GaitPlanner};
 use hwlv_cores::sensing::Sensing;
 
 /// The plant's actuation latency in lockstep: each step applies the joint targets computed
@@ -42,14 +42,16 @@ pub struct DirectRun {
 
 /// The same cores in one direct loop, no transport: the baseline of the distributed run. Runs
 /// until the planner finishes or `seconds` of sim time pass, then `linger_s` more (what the
-/// robot holds after the end must hold).
+/// robot holds after the end must hold). The controllers run on `config`, the plant on `plant`
+/// (the same, or its physics changed: [`Config::plant_overlay`]).
 pub fn run_direct(
     config: &Config,
+    plant: &Config,
     terrain: &Terrain,
     seconds: f64,
     linger_s: f64,
 ) -> anyhow::Result<DirectRun> {
-    run_direct_observed(config, terrain, seconds, linger_s, |_| {})
+    run_direct_observed(config, plant, terrain, seconds, linger_s, |_| {})
 }
 
 /// Every message of one tick of the direct loop, as the services would publish them.
@@ -82,17 +84,20 @@ impl TickMessages<'_> {
 /// without transport, in tests and benchmarks).
 pub fn run_direct_observed(
     config: &Config,
+    plant_config: &Config,
     terrain: &Terrain,
     seconds: f64,
     linger_s: f64,
     mut observe: impl FnMut(&TickMessages<'_>),
 ) -> anyhow::Result<DirectRun> {
-    let mut plant = Plant::new(config, terrain)?;
+    let mut plant = Plant::new(plant_config, terrain)?;
     let mut sensing = Sensing::new(config);
     let mut planner = GaitPlanner::new(config)?;
     let mut control = LegControl::new(config);
-    let mut observer = ClimbObserver::new(plant.model().total_weight_n());
+    let mut observer =
+        ClimbObserver::new(plant.model().total_weight_n(), config.planner.max_tilt_deg);
     let mut report = RunReport::new();
+    let model = hwlv_model::RobotModel::from_config(config);
     let dt = config.sim.time_step_s;
     let steps = (seconds / dt).round() as u64;
     let mut linger = (linger_s / dt).round() as u64;
@@ -117,7 +122,14 @@ pub fn run_direct_observed(
         plant.step();
         report.ticks += 1;
         let truth = plant.truth();
-        observer.observe(status.phase, status.lifted_leg, &truth);
+        observer.observe(status.phase, &truth);
+        let est = guard::estimate(
+            &model,
+            &s,
+            status.lifted_leg,
+            config.detection.contact_force_n,
+        );
+        observer.compare_estimate(&est, &truth);
         observe(&TickMessages {
             readings: &readings,
             sensing: &s,

@@ -82,6 +82,7 @@ impl InProcess {
 /// (nothing without one).
 pub async fn run_in_process(
     config: &Config,
+    plant_config: &Config,
     terrain: &Terrain,
     run: InProcess,
     logger: Option<RecordingLogger>,
@@ -106,7 +107,10 @@ pub async fn run_in_process(
     run_robot(
         sessions,
         config,
-        terrain,
+        PlantWorld {
+            config: plant_config,
+            terrain,
+        },
         run.seconds,
         run.clock,
         interrupt,
@@ -125,12 +129,21 @@ pub struct RobotSessions {
     pub logger: Option<(zenoh::Session, RecordingLogger)>,
 }
 
+/// What the plant simulates: its configuration (the controllers', or its physics changed) and
+/// the terrain. No controller sees either.
+#[derive(Clone, Copy, Debug)]
+pub struct PlantWorld<'a> {
+    pub config: &'a Config,
+    pub terrain: &'a Terrain,
+}
+
 /// Runs one robot (`config.robot.id`) on `sessions` as [`run_in_process`] does, and closes them:
-/// several robots may share one network, each with its own id.
+/// several robots may share one network, each with its own id. The controllers run on
+/// `config`, the plant on `world`.
 pub async fn run_robot(
     sessions: RobotSessions,
     config: &Config,
-    terrain: &Terrain,
+    world: PlantWorld<'_>,
     seconds: f64,
     clock: Clock,
     interrupt: &Interrupt,
@@ -168,7 +181,16 @@ pub async fn run_robot(
             start_leg_control(&control_s, config, &robot, faults, stop_rx.clone(), None).await?,
         ),
     ];
-    let mut report = run_plant(&plant_s, config, terrain, seconds, clock, interrupt, faults).await;
+    let mut report = run_plant(
+        &plant_s,
+        world.config,
+        world.terrain,
+        seconds,
+        clock,
+        interrupt,
+        faults,
+    )
+    .await;
     // The answers in flight come; then the others stop, each handing the logger its last log
     // batch; then the logger, once those have come.
     tokio::time::sleep(Duration::from_millis(100)).await;

@@ -148,13 +148,29 @@ impl RunReport {
         }
     }
 
-    /// Why the run did not succeed (the last failure, or where it stopped), `None` on success:
-    /// every leg climbed, or on flat ground (`expect_step` false) the distance driven.
+    /// Why the run did not succeed (a fall on ground truth, the last failure, or where it
+    /// stopped), `None` on success: every leg climbed, or on flat ground (`expect_step` false)
+    /// the distance driven, with no fall and a true margin of stability above 0 at every tick.
     pub fn failure(&self, expect_step: bool) -> Option<String> {
         let no_step = self
             .phases
             .iter()
             .any(|p| p.event.contains("without finding a step"));
+        // A fall, or a true margin that ever reached zero, is never a success, whatever the
+        // planner said.
+        if let Some(fall) = self.metrics.fall {
+            return Some(fall.to_string());
+        }
+        let m = &self.metrics;
+        let least = [m.min_mos_m, m.min_mos_four_m]
+            .into_iter()
+            .flatten()
+            .reduce(f64::min);
+        if let Some(mos) = least.filter(|mos| *mos <= 0.0) {
+            return Some(format!(
+                "the true margin of stability reached {mos:.4} m (the centre of mass on the edge of the support)"
+            ));
+        }
         let success = self.final_phase == proto::Phase::Done
             && (self.legs_climbed == 4 || (!expect_step && no_step));
         if success {

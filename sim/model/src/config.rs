@@ -9,6 +9,8 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+mod overlay;
+
 /// The embedded default configuration, as text.
 pub const DEFAULT_CONFIG_TOML: &str = include_str!("../config/default.toml");
 
@@ -218,7 +220,7 @@ pub struct PlannerConfig {
     pub knee_margin_deg: f64,
     pub abduction_margin_deg: f64,
     pub min_mos_m: f64,
-    pub lift_mos_margin_m: f64,
+    pub mos_estimate_error_m: f64,
     pub max_tilt_deg: f64,
     pub objective_tolerance_m: f64,
     pub climb_force_x_n: f64,
@@ -727,7 +729,7 @@ impl Validator<'_> {
             ));
         }
         self.non_negative("planner.min_mos_m", p.min_mos_m)?;
-        self.non_negative("planner.lift_mos_margin_m", p.lift_mos_margin_m)?;
+        self.non_negative("planner.mos_estimate_error_m", p.mos_estimate_error_m)?;
         self.positive("planner.max_tilt_deg", p.max_tilt_deg)?;
         if p.max_tilt_deg >= 90.0 {
             return Err(self.err("planner.max_tilt_deg", "must be below 90°"));

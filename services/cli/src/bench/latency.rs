@@ -20,6 +20,7 @@ pub fn latency_cases(config: &Config, seconds: f64) -> Result<Vec<CaseResult>, C
     let terrain = hwlv_sim::Terrain::step_ahead(config, 0.12, 0.3);
     let (report, _) = rt.block_on(run_in_process(
         config,
+        config,
         &terrain,
         InProcess::new(seconds, Clock::Realtime),
         None,
@@ -81,7 +82,7 @@ pub(super) fn loop_payload_sizes(config: &Config) -> Result<[usize; 3], CliError
     use hwlv_shells::direct::run_direct_observed;
     let terrain = hwlv_sim::Terrain::step_ahead(config, 0.12, 0.3);
     let mut sizes = [0; 3];
-    run_direct_observed(config, &terrain, 0.01, 0.0, |m| {
+    run_direct_observed(config, config, &terrain, 0.01, 0.0, |m| {
         sizes = [
             proto::encode(&proto::Message::SensorReadings(m.readings.clone())).len(),
             proto::encode(&proto::Message::SensingState(m.sensing.clone())).len(),

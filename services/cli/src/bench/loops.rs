@@ -39,7 +39,7 @@ pub fn loop_cases(config: &Config, seconds: f64) -> Result<Vec<LoopRow>, CliErro
         });
     };
     eprintln!("bench: the loop [1/3] direct, {seconds} s of sim time");
-    let d = run_direct(config, &terrain, seconds, 0.0)?.report;
+    let d = run_direct(config, config, &terrain, seconds, 0.0)?.report;
     row("direct loop (no transport)", d.sim_time_s, d.wall_time_s, 0);
     eprintln!("bench: the loop [2/3] services over zenoh in one process");
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -48,6 +48,7 @@ pub fn loop_cases(config: &Config, seconds: f64) -> Result<Vec<LoopRow>, CliErro
         .build()?;
     let lockstep = Clock::lockstep(std::time::Duration::from_millis(500));
     let (p, _) = rt.block_on(run_in_process(
+        config,
         config,
         &terrain,
         InProcess::new(seconds, lockstep),

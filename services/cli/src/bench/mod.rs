@@ -262,7 +262,7 @@ pub fn logger_case(config: &Config, ticks: usize) -> Result<CaseResult, CliError
     // The messages of the first `ticks + 50` ticks of the default climb, encoded.
     let mut payloads: Vec<Vec<(String, Vec<u8>)>> = Vec::with_capacity(ticks + 50);
     let seconds = (ticks + 50) as f64 * config.sim.time_step_s;
-    run_direct_observed(config, &terrain, seconds, 0.0, |tick| {
+    run_direct_observed(config, config, &terrain, seconds, 0.0, |tick| {
         payloads.push(
             tick.to_messages()
                 .iter()

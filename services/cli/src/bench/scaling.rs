@@ -32,7 +32,7 @@ pub(super) async fn robots_on_one_network(
     seconds: f64,
     clock: hwlv_shells::clock::Clock,
 ) -> anyhow::Result<Vec<hwlv_shells::report::RunReport>> {
-    use hwlv_shells::in_process::{run_robot, Interrupt, RobotSessions};
+    use hwlv_shells::in_process::{run_robot, Interrupt, PlantWorld, RobotSessions};
     use hwlv_shells::net::{free_loopback_port, session_config, Mode};
     let ep = format!("tcp/127.0.0.1:{}", free_loopback_port()?);
     let router = zenoh::open(session_config(
@@ -73,7 +73,19 @@ pub(super) async fn robots_on_one_network(
             let stop = stop.clone();
             tokio::spawn(async move {
                 let terrain = hwlv_sim::Terrain::step_ahead(&c, 0.12, 0.3);
-                let run = run_robot(sessions, &c, &terrain, seconds, clock, &stop, &None).await;
+                let run = run_robot(
+                    sessions,
+                    &c,
+                    PlantWorld {
+                        config: &c,
+                        terrain: &terrain,
+                    },
+                    seconds,
+                    clock,
+                    &stop,
+                    &None,
+                )
+                .await;
                 if run.is_err() {
                     stop.trigger();
                 }

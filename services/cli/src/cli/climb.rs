@@ -78,7 +78,8 @@ impl RecordArgs {
 pub fn run(cli: &Cli, args: &ClimbArgs, out: &mut dyn Write) -> Result<(), CliError> {
     let config = load_config(cli)?;
     let sc = &args.scenario;
-    let terrain = sc.terrain(&config)?;
+    let plant = sc.plant(&config)?;
+    let terrain = sc.terrain(&plant)?;
     let faults = sc.fault_layer()?;
     let pace = sc.pace()?;
     if args.direct {
@@ -87,7 +88,7 @@ pub fn run(cli: &Cli, args: &ClimbArgs, out: &mut dyn Write) -> Result<(), CliEr
                 "--faults acts on the messages between the services; --direct sends none"
             )));
         }
-        let report = run_direct(&config, &terrain, sc.seconds, 0.0)?.report;
+        let report = run_direct(&config, &plant, &terrain, sc.seconds, 0.0)?.report;
         return print_report(
             out,
             &report,
@@ -119,7 +120,7 @@ pub fn run(cli: &Cli, args: &ClimbArgs, out: &mut dyn Write) -> Result<(), CliEr
             link: args.mesh,
             ..InProcess::new(sc.seconds, pace)
         };
-        run_in_process(&config, &terrain, run, logger, &interrupt, &faults).await
+        run_in_process(&config, &plant, &terrain, run, logger, &interrupt, &faults).await
     })?;
     print_report(
         out,
@@ -172,8 +173,14 @@ pub fn print_report(
                 "sim_time_s": report.sim_time_s,
                 "wall_time_s": report.wall_time_s,
                 "real_time_factor": report.sim_time_s / report.wall_time_s.max(1e-9),
+                "fell": m.fall.map(|f| f.to_string()),
                 "min_mos_m": m.min_mos_m,
+                "min_mos_four_m": m.min_mos_four_m,
                 "max_load_imbalance": m.max_load_imbalance,
+                "max_load_deviation_three": m.max_load_deviation_three,
+                "max_tilt_deg": m.max_tilt_deg,
+                "max_cog_error_m": m.max_cog_error_m,
+                "max_mos_overestimate_m": m.max_mos_overestimate_m,
                 "link_contact_ticks": m.non_wheel_contact_ticks,
                 "clock": clock.map_or("direct".to_string(), |c| format!("{c:?}").to_lowercase()),
                 "ticks": report.ticks,
@@ -272,12 +279,20 @@ pub fn print_report(
                 p.display()
             )?;
         }
+        let pct = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{:.1}%", 100.0 * v));
+        if let Some(f) = m.fall {
+            writeln!(out, "Ground truth: the robot {f}.")?;
+        }
         writeln!(
             out,
-            "Ground truth on three legs: least MoS {}, largest load deviation from W/3 {}.",
+            "Ground truth: least MoS {} on three wheels and {} on four; largest load deviation \
+             from W/3 {} where the chassis stood at its planned centre of pressure, {} on any \
+             tick on three wheels; tilt up to {:.1}°.",
             fmt(m.min_mos_m, " m"),
-            m.max_load_imbalance
-                .map_or("-".to_string(), |v| format!("{:.1}%", 100.0 * v))
+            fmt(m.min_mos_four_m, " m"),
+            pct(m.max_load_imbalance),
+            pct(m.max_load_deviation_three),
+            m.max_tilt_deg,
         )?;
         if m.non_wheel_contact_ticks > 0 {
             writeln!(

@@ -53,6 +53,12 @@ pub struct Scenario {
     /// The fault layer's seed (instead of the fault file's; default 1 without a file).
     #[arg(long, value_name = "N")]
     pub fault_seed: Option<u64>,
+    /// The plant's physics where they differ from the model the controllers use: a TOML file
+    /// of the keys that differ (masses, friction, servo and spring constants, sensor noise, the
+    /// terrain), e.g. `[servo] hip_kp_nm_per_rad = 160.0`. No controller reads it; a key the
+    /// controllers must agree on (geometry, robot id, their own keys) is refused.
+    #[arg(long, value_name = "FILE")]
+    pub plant_config: Option<std::path::PathBuf>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -108,6 +114,14 @@ impl Scenario {
             faults = faults.with_seed(seed);
         }
         Ok(Some(std::sync::Arc::new(faults)))
+    }
+
+    /// The plant's configuration: the controllers' `config` with `--plant-config` laid over it.
+    pub fn plant(&self, config: &Config) -> Result<Config, CliError> {
+        match &self.plant_config {
+            Some(p) => config.plant_overlay_file(p).map_err(bad_input),
+            None => Ok(config.clone()),
+        }
     }
 
     /// The step height this run uses (the configured terrain's first step by default).

@@ -3,6 +3,7 @@
 mod climb;
 mod common;
 mod config_cmd;
+mod envelope_cmd;
 mod export;
 mod inspect;
 mod launch;

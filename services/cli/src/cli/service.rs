@@ -161,8 +161,18 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
     }
     let robot = proto::RobotId::new(config.robot.id.clone()).map_err(bad_input)?;
     let zc = zenoh_config(&args.common, args.service)?;
+    let plant = match args.service {
+        proto::Service::Plant | proto::Service::Logger => args.scenario.plant(&config)?,
+        _ if args.scenario.plant_config.is_some() => {
+            return Err(bad_input(anyhow!(
+                "--plant-config is the plant's physics: only the plant (and the logger, which \
+                 draws its terrain) take it, never a controller"
+            )))
+        }
+        _ => config.clone(),
+    };
     let terrain = match args.service {
-        proto::Service::Plant | proto::Service::Logger => Some(args.scenario.terrain(&config)?),
+        proto::Service::Plant | proto::Service::Logger => Some(args.scenario.terrain(&plant)?),
         _ => None,
     };
     let mut sinks = Vec::new();
@@ -222,7 +232,7 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
                 interrupt.on_signals()?;
                 let mut report = run_plant(
                     &session,
-                    &config,
+                    &plant,
                     terrain,
                     sc.seconds,
                     pace,

@@ -1,5 +1,5 @@
-//! `hwlv sweep --heights FROM:TO:STEP`: the step-height envelope, a table (or JSON) and a Rerun
-//! recording of it.
+//! `hwlv sweep --heights FROM:TO:STEP`: the step-height sweep; `hwlv sweep --envelope FILE`: the
+//! robustness envelope. A table (or JSON) and a Rerun recording of it.
 
 use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
@@ -12,15 +12,34 @@ use crate::sweep::{highest_climbed, parse_heights, sweep, SweepRow};
 
 #[derive(Debug, Args)]
 pub struct SweepArgs {
-    /// The step heights, m: FROM:TO:STEP, both ends included (e.g. 0.04:0.20:0.02).
-    #[arg(long, value_name = "FROM:TO:STEP")]
-    pub heights: String,
-    /// Distance of the step's face ahead of the front wheels at the start, m.
-    #[arg(long, value_name = "M", default_value_t = 0.3)]
-    pub step_distance: f64,
-    /// Sim time each climb may take at most, s.
-    #[arg(long, default_value_t = 300.0)]
-    pub seconds: f64,
+    /// The step heights, m: FROM:TO:STEP, both ends included (e.g. 0.04:0.20:0.02). With
+    /// `--envelope`, they replace its height axis.
+    #[arg(
+        long,
+        value_name = "FROM:TO:STEP",
+        required_unless_present = "envelope"
+    )]
+    pub heights: Option<String>,
+    /// An envelope file: axes of configuration keys (the controllers' and the plant's) and
+    /// the step height; their product, or a seeded sample of it, is climbed.
+    #[arg(long, value_name = "FILE")]
+    pub envelope: Option<PathBuf>,
+    /// Climb a seeded sample of this many of the envelope's cases (instead of its `sample`).
+    #[arg(long, value_name = "N", requires = "envelope")]
+    pub sample: Option<usize>,
+    /// The seed of the sample (instead of the envelope's `seed`).
+    #[arg(long, value_name = "N", requires = "envelope")]
+    pub seed: Option<u64>,
+    /// The plant's physics where they differ from the controllers' model (as for `hwlv climb`).
+    #[arg(long, value_name = "FILE")]
+    pub plant_config: Option<PathBuf>,
+    /// Distance of the step's face ahead of the front wheels at the start, m (default: the
+    /// envelope's, else 0.3).
+    #[arg(long, value_name = "M")]
+    pub step_distance: Option<f64>,
+    /// Sim time each climb may take at most, s (default: the envelope's, else 300).
+    #[arg(long)]
+    pub seconds: Option<f64>,
     /// Climbs run at a time. Default: the machine's cores.
     #[arg(long, value_name = "N")]
     pub jobs: Option<usize>,
@@ -35,6 +54,15 @@ pub struct SweepArgs {
     pub json: bool,
 }
 
+/// A row's outcome in a table: climbed, failed safe, or fell.
+pub(super) fn outcome(r: &SweepRow) -> &'static str {
+    match (r.success, r.fell.is_some()) {
+        (true, _) => "yes",
+        (false, true) => "FELL",
+        (false, false) => "no (safe)",
+    }
+}
+
 /// The table of a sweep, in Markdown (printed, and the recording's document).
 fn table(rows: &[SweepRow], wheel_diameter_m: f64) -> String {
     let opt = |x: Option<f64>, f: &dyn Fn(f64) -> String| x.map_or("-".to_string(), f);
@@ -47,7 +75,7 @@ fn table(rows: &[SweepRow], wheel_diameter_m: f64) -> String {
             "| {:.3} m | {:.2} | {} | {} | {} | {} | {} | {} | {:.1} s | {} |\n",
             r.height_m,
             r.height_m / wheel_diameter_m,
-            if r.success { "yes" } else { "no" },
+            outcome(r),
             r.legs_climbed,
             opt(r.climb_time_s, &|v| format!("{v:.1} s")),
             opt(r.min_mos_m, &|v| format!("{v:.3} m")),
@@ -70,10 +98,13 @@ fn summary(rows: &[SweepRow], wheel_diameter_m: f64) -> String {
     }
 }
 
-pub fn run(cli: &Cli, args: &SweepArgs, out: &mut dyn Write) -> Result<(), CliError> {
-    let config = load_config(cli)?;
-    let heights = parse_heights(&args.heights).map_err(|e| bad_input(anyhow::anyhow!(e)))?;
-    super::common::check_run(args.step_distance, args.seconds)?;
+/// What a sweep and an envelope check before any climb: the jobs and the recording's path.
+pub(super) struct Checked<'a> {
+    pub jobs: usize,
+    pub recording: Option<&'a PathBuf>,
+}
+
+pub(super) fn check<'a>(args: &'a SweepArgs, cases: usize) -> Result<Checked<'a>, CliError> {
     if args.jobs == Some(0) {
         return Err(bad_input(anyhow::anyhow!("--jobs must be at least 1")));
     }
@@ -90,48 +121,69 @@ pub fn run(cli: &Cli, args: &SweepArgs, out: &mut dyn Write) -> Result<(), CliEr
         }
     }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let jobs = args.jobs.unwrap_or(cores).min(heights.len());
-    let wheel_diameter_m = 2.0 * hwlv_model::RobotModel::from_config(&config).wheel_radius_m;
+    Ok(Checked {
+        jobs: args.jobs.unwrap_or(cores).min(cases.max(1)),
+        recording,
+    })
+}
 
-    // Progress on stderr: a bar redrawn in place on a terminal, a line per climb otherwise.
-    let tty = std::io::stderr().is_terminal();
+/// Progress on stderr: a bar redrawn in place on a terminal, a line per climb otherwise.
+pub(super) fn progress(what: &str, r: &SweepRow, done: usize, total: usize) {
+    let width = 30;
+    let filled = width * done / total.max(1);
+    let outcome = if r.success {
+        "climbed".to_string()
+    } else if r.fell.is_some() {
+        format!("FELL ({} legs)", r.legs_climbed)
+    } else {
+        format!("not climbed ({} legs)", r.legs_climbed)
+    };
+    let bar = format!(
+        "[{}{}] {done}/{total}  {what} {outcome}, {:.1} s wall",
+        "=".repeat(filled),
+        " ".repeat(width - filled),
+        r.wall_time_s
+    );
+    if std::io::stderr().is_terminal() {
+        eprint!("\r\x1b[2K{bar}");
+        if done == total {
+            eprintln!();
+        }
+    } else {
+        eprintln!("{bar}");
+    }
+}
+
+pub fn run(cli: &Cli, args: &SweepArgs, out: &mut dyn Write) -> Result<(), CliError> {
+    let config = load_config(cli)?;
+    let plant = match &args.plant_config {
+        Some(p) => config.plant_overlay_file(p).map_err(bad_input)?,
+        None => config.clone(),
+    };
+    if let Some(path) = &args.envelope {
+        return super::envelope_cmd::run(args, path, &config, &plant, out);
+    }
+    let spec = args.heights.as_deref().unwrap_or_default();
+    let heights = parse_heights(spec).map_err(|e| bad_input(anyhow::anyhow!(e)))?;
+    let step_distance = args.step_distance.unwrap_or(0.3);
+    let seconds = args.seconds.unwrap_or(300.0);
+    super::common::check_run(step_distance, seconds)?;
+    let Checked { jobs, recording } = check(args, heights.len())?;
+    let wheel_diameter_m = 2.0 * hwlv_model::RobotModel::from_config(&config).wheel_radius_m;
     eprintln!(
         "sweep: {} heights from {:.3} m to {:.3} m, {jobs} at a time",
         heights.len(),
         heights[0],
         heights[heights.len() - 1]
     );
-    let progress = |r: &SweepRow, done: usize, total: usize| {
-        let width = 30;
-        let filled = width * done / total.max(1);
-        let outcome = if r.success {
-            "climbed".to_string()
-        } else {
-            format!("not climbed ({} legs)", r.legs_climbed)
-        };
-        let bar = format!(
-            "[{}{}] {done}/{total}  {:.3} m {outcome}, {:.1} s wall",
-            "=".repeat(filled),
-            " ".repeat(width - filled),
-            r.height_m,
-            r.wall_time_s
-        );
-        if tty {
-            eprint!("\r\x1b[2K{bar}");
-            if done == total {
-                eprintln!();
-            }
-        } else {
-            eprintln!("{bar}");
-        }
-    };
     let rows = sweep(
         &config,
+        &plant,
         &heights,
-        args.step_distance,
-        args.seconds,
+        step_distance,
+        seconds,
         jobs,
-        &progress,
+        &|r, done, total| progress(&format!("{:.3} m", r.height_m), r, done, total),
     )?;
 
     let md = table(&rows, wheel_diameter_m);
@@ -163,11 +215,17 @@ pub fn run(cli: &Cli, args: &SweepArgs, out: &mut dyn Write) -> Result<(), CliEr
                     "height_m": r.height_m,
                     "wheel_diameters": r.height_m / wheel_diameter_m,
                     "success": r.success,
+                    "fell": r.fell,
                     "legs_climbed": r.legs_climbed,
                     "climb_time_s": r.climb_time_s,
                     "sim_time_s": r.sim_time_s,
                     "min_mos_m": r.min_mos_m,
+                    "min_mos_four_m": r.min_mos_four_m,
                     "max_load_imbalance": r.max_load_imbalance,
+                    "max_load_deviation_three": r.max_load_deviation_three,
+                    "max_cog_error_m": r.max_cog_error_m,
+                    "max_mos_overestimate_m": r.max_mos_overestimate_m,
+                    "max_tilt_deg": r.max_tilt_deg,
                     "link_contact_ticks": r.link_contact_ticks,
                     "wall_time_s": r.wall_time_s,
                     "reason": r.reason,

@@ -24,6 +24,7 @@ use hwlv_model::{Config, LegId, RobotModel, SupportPolygon};
 use hwlv_protocol as proto;
 use hwlv_protocol::Phase;
 
+use super::guard;
 use super::support::{plan_support_feasible, plan_support_with, SupportPlan};
 
 /// The relaxation test "the free leg still presses the face": its sensed F_x below `−f`.
@@ -88,6 +89,9 @@ pub struct GaitPlanner {
     /// three-leg support by the margin): how many, the last one, their sum, and when the
     /// current one ends.
     pre_shifts: u32,
+    /// Since when (planner time) fewer than three legs have sensed load, for the guard.
+    #[serde(default)]
+    unsupported_since: Option<f64>,
     pre_shift_step: Vector3<f64>,
     pre_shift_total: Vector3<f64>,
     pre_shift_until: Option<f64>,
@@ -260,6 +264,7 @@ impl GaitPlanner {
             plan_move_m: None,
             land_y: 0.0,
             pre_shifts: 0,
+            unsupported_since: None,
             pre_shift_step: Vector3::zeros(),
             pre_shift_total: Vector3::zeros(),
             pre_shift_until: None,
@@ -523,8 +528,61 @@ impl GaitPlanner {
                 self.phase
             ));
         }
+        self.guard(s);
         let cmds = self.commands(s);
         self.finish_step(s, cmds)
+    }
+
+    /// The stability guard, every tick of the phases that move legs or the chassis on locked
+    /// wheels: where the estimated margin over the sensed-loaded legs falls below
+    /// `planner.mos_estimate_error_m` the motion stops and the climb ends safe, a leg that has
+    /// lost its load lowered until it carries again ([`GaitPlanner::failed_hold`]). Driving and
+    /// stopping are left to the wheels: a wheel rolling onto the step or against its face
+    /// carries little for a moment, and the response there is the brake that follows.
+    fn guard(&mut self, s: &proto::SensingState) {
+        if matches!(
+            self.phase,
+            Phase::Idle
+                | Phase::Driving
+                | Phase::StepDetected
+                | Phase::Failed
+                | Phase::Done
+                | Phase::SafeHold
+        ) {
+            return;
+        }
+        let est = guard::estimate(
+            &self.model,
+            s,
+            self.lifted,
+            self.config.detection.contact_force_n,
+        );
+        // Fewer than three legs sensing load must last as long as a detection does
+        // (detection.hold_s): a lightly loaded leg's spring reads below the contact threshold
+        // for a moment in some poses. A margin too small stops the motion at once.
+        self.unsupported_since = match (est.mos_m, self.unsupported_since) {
+            (None, None) => Some(self.now),
+            (None, since) => since,
+            (Some(_), _) => None,
+        };
+        let persists = self
+            .unsupported_since
+            .is_some_and(|t| self.now - t >= self.config.detection.hold_s);
+        if est.mos_m.is_none() && !persists {
+            return;
+        }
+        let Some(why) = guard::check(&est, self.config.planner.mos_estimate_error_m) else {
+            return;
+        };
+        let phase = self.phase;
+        // The leg to set down: the free leg, or a support leg that lost its load.
+        if self.lifted.is_none_or(|l| s.legs[l.index()].contact) {
+            if let Some(l) = LegId::ALL.into_iter().find(|l| !s.legs[l.index()].contact) {
+                self.lifted = Some(l);
+            }
+        }
+        self.until = self.now;
+        self.fail(format!("stability guard in phase {phase}: {why}"));
     }
 
     /// The services the planner depends on (sensing, leg control) that are gone, as their
@@ -1308,7 +1366,7 @@ impl GaitPlanner {
         let mos = SupportPolygon::from_contacts(&support)
             .map(|p| p.margin_of_stability(&Point2::new(w.x, w.y)))
             .unwrap_or(f64::NEG_INFINITY);
-        if mos < self.config.planner.min_mos_m + self.config.planner.lift_mos_margin_m {
+        if mos < self.config.planner.min_mos_m + self.config.planner.mos_estimate_error_m {
             if self.pre_shifts < 2 {
                 self.pre_shifts += 1;
                 // In the ground plane only: a rise waits for the lift (on four wheels it

@@ -4,6 +4,7 @@
 
 pub mod friction;
 pub mod gait;
+pub mod guard;
 pub mod redistribution;
 pub mod support;
 
