@@ -82,7 +82,7 @@ fn main() {
         plant.set_targets(&delay.push(t.legs.clone()));
         plant.step();
         let truth = plant.truth();
-        observer.observe(status.phase, &truth);
+        observer.observe(status.phase, status.lifted_leg, &truth);
         if let Some(free) = status.lifted_leg {
             for l in LegId::ALL.into_iter().filter(|l| *l != free) {
                 let lim = plant.model().leg(l).limits[0];
@@ -132,7 +132,7 @@ fn main() {
             }
         }
         let before = whole.metrics().min_mos_m;
-        whole.observe(status.phase, &truth);
+        whole.observe(status.phase, status.lifted_leg, &truth);
         let after = whole.metrics().min_mos_m;
         if let Some(m) = after.filter(|m| *m < 0.02 && before != after) {
             println!(

@@ -487,9 +487,11 @@ impl LegControl {
                             model,
                             leg,
                             &st.angles,
-                            &(w_from_p * v),
-                            &force_w,
-                            sensing.legs[i].contact,
+                            &Rolling {
+                                v_w: w_from_p * v,
+                                normal_w: Vector3::z(),
+                                contact: sensing.legs[i].contact,
+                            },
                             sensing.roll_rad,
                             sensing.pitch_rad,
                         )
@@ -502,9 +504,11 @@ impl LegControl {
                         model,
                         leg,
                         &st.angles,
-                        &v_w,
-                        &force_w,
-                        sensing.legs[i].contact,
+                        &Rolling {
+                            v_w,
+                            normal_w: Vector3::z(),
+                            contact: sensing.legs[i].contact,
+                        },
                         sensing.roll_rad,
                         sensing.pitch_rad,
                     );
@@ -531,9 +535,11 @@ impl LegControl {
                         model,
                         leg,
                         &st.angles,
-                        &v_w,
-                        &face,
-                        face.norm() > 1.0,
+                        &Rolling {
+                            v_w,
+                            normal_w: face,
+                            contact: face.norm() > 1.0,
+                        },
                         sensing.roll_rad,
                         sensing.pitch_rad,
                     );
@@ -653,29 +659,36 @@ fn damped_inverse(j: &Matrix3<f64>, lambda: f64) -> Matrix3<f64> {
         .unwrap_or_else(Matrix3::zeros)
 }
 
-/// Eq. (7): a loaded wheel whose tip moves at `v_w` rolls at `|v| / r_w` in the direction of
-/// `F × v` (about the axle); an unloaded wheel is braked.
-#[allow(clippy::too_many_arguments)]
+/// How a loaded wheel's tip moves: what [`rolling_wheel`] turns into a wheel rate.
+struct Rolling {
+    /// The tip's velocity in {W}, m/s.
+    v_w: Vector3<f64>,
+    /// The contact surface's normal in {W}: up for a tread or the ground, the face's reaction
+    /// for a wheel climbing a face.
+    normal_w: Vector3<f64>,
+    contact: bool,
+}
+
+/// Eq. (7), read for any direction of the tip's motion: a loaded wheel whose tip moves at `v`
+/// rolls at `(n̂ × v)·axle / r_w`, the paper's `|v| / r_w` in the direction of `F × v` for a tip
+/// moving along the surface, nothing for a tip moving along its normal (docs/paper.md §2.5).
+/// An unloaded wheel, or one whose tip is still, is braked.
 fn rolling_wheel(
     model: &RobotModel,
     leg: LegId,
     q: &JointAngles,
-    v_w: &Vector3<f64>,
-    force_w: &Vector3<f64>,
-    contact: bool,
+    r: &Rolling,
     roll: f64,
     pitch: f64,
 ) -> proto::WheelCommand {
-    if !contact || v_w.norm() < 1e-9 || force_w.norm() < 1e-9 {
+    if !r.contact || r.v_w.norm() < 1e-9 || r.normal_w.norm() < 1e-9 {
         return proto::WheelCommand::Brake;
     }
     // The wheel's forward-rolling axis is −z4 (the encoder's positive sense).
     let axle =
         -(hwlv_model::sensor::world_from_sensor(model.leg(leg), q, roll, pitch) * Vector3::z());
-    let direction = force_w.normalize().cross(v_w).dot(&axle).signum();
-    proto::WheelCommand::Velocity {
-        rad_s: direction * v_w.norm() / model.wheel_radius_m,
-    }
+    let ground = r.normal_w.normalize().cross(&r.v_w).dot(&axle) / model.wheel_radius_m;
+    proto::WheelCommand::Velocity { rad_s: ground }
 }
 
 #[cfg(test)]

@@ -68,8 +68,9 @@ pub struct ClimbMetrics {
     /// The same over every tick on four loaded wheels, once the robot first stood on four, m.
     pub min_mos_four_m: Option<f64>,
     /// Largest relative deviation of a support wheel's normal force from an equal third of the
-    /// weight, max |F_i − W/3| / (W/3), over the three-wheel ticks of the phases that hold the
-    /// chassis at the planned centre of pressure (climbing, end of step, touchdown).
+    /// weight, max |F_i − W/3| / (W/3), over the ticks of the phases that hold the chassis at
+    /// the planned centre of pressure (climbing, end of step, touchdown) on which the planner's
+    /// free wheel touches nothing and the other three carry the robot.
     pub max_load_imbalance: Option<f64>,
     /// The same over every tick on exactly three loaded wheels, whatever the phase (the shift
     /// onto three legs included).
@@ -159,8 +160,8 @@ impl ClimbObserver {
         }
     }
 
-    /// One plant tick, after the step.
-    pub fn observe(&mut self, phase: Phase, truth: &proto::GroundTruth) {
+    /// One plant tick, after the step, with the planner's phase and free leg.
+    pub fn observe(&mut self, phase: Phase, lifted: Option<LegId>, truth: &proto::GroundTruth) {
         let t_s = truth.header.sim_time_ns as f64 * 1e-9;
         let m = &mut self.metrics;
         m.max_terrain_contacts = m.max_terrain_contacts.max(truth.terrain_contacts);
@@ -221,7 +222,10 @@ impl ClimbObserver {
             .map(|(_, c)| (c.force_n[2] - share).abs() / share)
             .fold(0.0, f64::max);
         max_into(&mut m.max_load_deviation_three, worst);
-        if loads_settled(phase) {
+        let free_clear = lifted.is_some_and(|f| {
+            truth.legs[f.index()].contact.is_none() && loaded.iter().all(|(l, _)| *l != f)
+        });
+        if loads_settled(phase) && free_clear {
             max_into(&mut m.max_load_imbalance, worst);
         }
     }
@@ -293,7 +297,7 @@ mod tests {
     #[test]
     fn on_four_wheels_the_margin_is_to_the_square_and_nothing_falls() {
         let mut o = ClimbObserver::new(108.0, 20.0);
-        o.observe(Phase::Driving, &truth(&SQUARE, [0.0, 0.0], 0.0));
+        o.observe(Phase::Driving, None, &truth(&SQUARE, [0.0, 0.0], 0.0));
         let m = o.metrics();
         assert!((m.min_mos_four_m.unwrap() - 0.15).abs() < 1e-9);
         assert_eq!((m.fall, m.min_mos_m, m.three_leg_ticks), (None, None, 0));
@@ -304,11 +308,11 @@ mod tests {
         let mut o = ClimbObserver::new(108.0, 20.0);
         let three = &SQUARE[..3];
         // Before the robot has stood on four wheels nothing is judged a fall.
-        o.observe(Phase::Idle, &truth(three, [-0.1, 0.1], 0.0));
+        o.observe(Phase::Idle, None, &truth(three, [-0.1, 0.1], 0.0));
         assert_eq!(o.metrics().fall, None);
-        o.observe(Phase::Idle, &truth(&SQUARE, [0.0, 0.0], 0.0));
+        o.observe(Phase::Idle, None, &truth(&SQUARE, [0.0, 0.0], 0.0));
         // Legs 1, 2, 3: the diagonal from (0.15, 0.15) to (−0.15, −0.15) bounds it.
-        o.observe(Phase::Climbing, &truth(three, [-0.05, 0.05], 0.0));
+        o.observe(Phase::Climbing, None, &truth(three, [-0.05, 0.05], 0.0));
         let m = o.metrics();
         let fall = m.fall.unwrap();
         assert!(
@@ -324,18 +328,18 @@ mod tests {
     #[test]
     fn two_wheels_or_a_tilt_past_the_limit_is_a_fall() {
         let mut o = ClimbObserver::new(108.0, 20.0);
-        o.observe(Phase::Idle, &truth(&SQUARE, [0.0, 0.0], 0.0));
-        o.observe(Phase::Idle, &truth(&SQUARE[..2], [0.0, 0.0], 0.0));
+        o.observe(Phase::Idle, None, &truth(&SQUARE, [0.0, 0.0], 0.0));
+        o.observe(Phase::Idle, None, &truth(&SQUARE[..2], [0.0, 0.0], 0.0));
         assert_eq!(
             o.metrics().fall.unwrap().kind,
             FallKind::TooFewWheels { wheels: 2 }
         );
         let mut o = ClimbObserver::new(108.0, 20.0);
-        o.observe(Phase::Idle, &truth(&SQUARE, [0.0, 0.0], 0.3));
+        o.observe(Phase::Idle, None, &truth(&SQUARE, [0.0, 0.0], 0.3));
         let m = o.metrics();
         assert_eq!(m.fall, None, "17.2° is inside the limit");
         assert!((m.max_tilt_deg - 0.3f64.to_degrees()).abs() < 1e-6);
-        o.observe(Phase::Idle, &truth(&SQUARE, [0.0, 0.0], 0.4));
+        o.observe(Phase::Idle, None, &truth(&SQUARE, [0.0, 0.0], 0.4));
         assert!(matches!(
             o.metrics().fall.unwrap().kind,
             FallKind::Tilted { .. }
@@ -345,17 +349,26 @@ mod tests {
     #[test]
     fn loads_are_judged_against_a_third_on_every_three_wheel_tick_and_settled_ones_apart() {
         let mut o = ClimbObserver::new(90.0, 20.0);
-        o.observe(Phase::Idle, &truth(&SQUARE, [0.0, 0.0], 0.0));
+        o.observe(Phase::Idle, None, &truth(&SQUARE, [0.0, 0.0], 0.0));
         let uneven = [SQUARE[0].0, SQUARE[1].0, SQUARE[2].0];
         let w = |f: [f64; 3]| -> Vec<([f64; 2], f64)> { uneven.iter().copied().zip(f).collect() };
         o.observe(
             Phase::ShiftingChassis,
+            Some(LegId::Leg4),
             &truth(&w([45.0, 30.0, 15.0]), [0.1, 0.0], 0.0),
         );
         o.observe(
             Phase::Climbing,
+            Some(LegId::Leg4),
             &truth(&w([33.0, 30.0, 27.0]), [0.1, 0.0], 0.0),
         );
+        // Touching something with the free wheel, the tick is not a settled three-leg stance.
+        let mut touching = truth(&w([40.0, 30.0, 20.0]), [0.1, 0.0], 0.0);
+        touching.legs[3].contact = Some(proto::Contact {
+            force_n: [-3.0, 0.0, 0.5],
+            point_m: [0.2, 0.15, 0.05],
+        });
+        o.observe(Phase::Climbing, Some(LegId::Leg4), &touching);
         let m = o.metrics();
         assert!((m.max_load_deviation_three.unwrap() - 0.5).abs() < 1e-9);
         assert!((m.max_load_imbalance.unwrap() - 0.1).abs() < 1e-9);
@@ -365,7 +378,7 @@ mod tests {
     fn the_estimate_is_compared_in_the_chassis_levelled_frame() {
         let mut o = ClimbObserver::new(108.0, 20.0);
         let t = truth(&SQUARE, [0.01, 0.0], 0.0);
-        o.observe(Phase::Idle, &t);
+        o.observe(Phase::Idle, None, &t);
         let est = StabilityEstimate {
             cog_m: Point2::new(0.0, 0.0),
             loaded: LegId::ALL.to_vec(),

@@ -276,6 +276,7 @@ pub async fn run_plant(
     let mut report = RunReport::new();
     let mut observer =
         ClimbObserver::new(plant.model().total_weight_n(), config.planner.max_tilt_deg);
+    let mut lifted = None;
     let mut readings = plant.sensors();
     wait_matched_for(&truth_out.log, RECORDER_WAIT).await;
     // The loop's services first. A service declares its token once it can serve, and the
@@ -468,10 +469,11 @@ pub async fn run_plant(
             let m = inbox.fresh(proto::Stream::PlannerStatus, &bytes);
             if let Some(proto::Message::PlannerStatus(st)) = m {
                 report.record(&st);
+                lifted = st.lifted_leg;
             }
         }
         if let proto::Message::GroundTruth(t) = &truth {
-            observer.observe(report.final_phase, t);
+            observer.observe(report.final_phase, lifted, t);
         }
         if matches!(
             report.final_phase,

@@ -122,7 +122,7 @@ pub fn run_direct_observed(
         plant.step();
         report.ticks += 1;
         let truth = plant.truth();
-        observer.observe(status.phase, &truth);
+        observer.observe(status.phase, status.lifted_leg, &truth);
         let est = guard::estimate(
             &model,
             &s,

@@ -367,30 +367,41 @@ fn a_chassis_shift_held_by_the_drives_watchdog_resumes_to_the_same_goal() {
     }
 }
 
-#[test]
-fn relocating_a_stance_leg_rolls_its_wheel_by_eq_7() {
+/// The wheel rate of leg 3 after 0.4 s of `cmd` (past the rate's slew).
+fn rolling_under(cmd: proto::LegCommand) -> f64 {
     let c = Config::default();
     let mut lc = LegControl::new(&c);
     let s = sensing(&c);
-    let m = RobotModel::from_config(&c);
-    let mut target = m.nominal_ankles()[2];
-    target.x += 0.1;
     let mut cmds: [proto::LegCommand; 4] = Default::default();
-    cmds[2] = proto::LegCommand::TipPosition {
-        target_platform_m: target.coords.into(),
-        max_speed_m_s: 0.05,
-    };
+    cmds[2] = cmd;
     let mut t = lc.step(&s, &cmds, 0.001);
     for _ in 0..400 {
         t = lc.step(&s, &cmds, 0.001);
     }
-    // Moving forward at 0.05 m/s on the ground: forward rolling at v / r_w (after the slew).
     match t.legs[2].wheel {
-        proto::WheelCommand::Velocity { rad_s } => {
-            assert!((rad_s - 0.05 / c.wheel.radius_m).abs() < 1e-9, "{rad_s}")
-        }
+        proto::WheelCommand::Velocity { rad_s } => rad_s,
         ref w => panic!("{w:?}"),
     }
+}
+
+#[test]
+fn a_stance_leg_rolls_its_wheel_by_eq_7_along_the_ground_and_not_along_the_normal() {
+    let c = Config::default();
+    let m = RobotModel::from_config(&c);
+    let mut target = m.nominal_ankles()[2];
+    target.x += 0.1;
+    // Forward at 0.05 m/s on the ground: forward rolling at v / r_w.
+    let rate = rolling_under(proto::LegCommand::TipPosition {
+        target_platform_m: target.coords.into(),
+        max_speed_m_s: 0.05,
+    });
+    assert!((rate - 0.05 / c.wheel.radius_m).abs() < 1e-9, "{rate}");
+    // Straight down, pressing the ground: nothing to roll (as printed, eq. 7 would drive the
+    // wheel along the ground at the tip's speed).
+    let rate = rolling_under(proto::LegCommand::TipVelocity {
+        velocity_world_m_s: [0.0, 0.0, -0.02],
+    });
+    assert!(rate.abs() < 1e-9, "{rate}");
 }
 
 #[test]
