@@ -117,6 +117,35 @@ impl SweepRow {
     }
 }
 
+impl SweepRow {
+    /// The row as a JSON object, the fields named as in the struct.
+    pub fn to_json(&self) -> serde_json::Map<String, serde_json::Value> {
+        let v = serde_json::json!({
+            "height_m": self.height_m,
+            "success": self.success,
+            "fell": self.fell,
+            "legs_climbed": self.legs_climbed,
+            "climb_time_s": self.climb_time_s,
+            "sim_time_s": self.sim_time_s,
+            "min_mos_m": self.min_mos_m,
+            "min_mos_four_m": self.min_mos_four_m,
+            "max_load_imbalance": self.max_load_imbalance,
+            "max_load_deviation_three": self.max_load_deviation_three,
+            "max_cog_error_m": self.max_cog_error_m,
+            "max_mos_overestimate_m": self.max_mos_overestimate_m,
+            "min_estimated_mos_m": self.min_estimated_mos_m,
+            "max_tilt_deg": self.max_tilt_deg,
+            "link_contact_ticks": self.link_contact_ticks,
+            "wall_time_s": self.wall_time_s,
+            "reason": self.reason,
+        });
+        match v {
+            serde_json::Value::Object(m) => m,
+            _ => serde_json::Map::new(),
+        }
+    }
+}
+
 /// One climb to make: the controllers' and the plant's configurations and the step.
 #[derive(Clone, Debug)]
 pub struct ClimbCase {

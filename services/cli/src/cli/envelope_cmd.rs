@@ -200,26 +200,17 @@ pub fn run(
             .iter()
             .zip(&rows)
             .map(|(l, r)| {
-                json!({
-                    "levels": names.iter().zip(l).map(|(n, v)| (n.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
-                    "height_m": r.height_m,
-                    "success": r.success,
-                    "fell": r.fell,
-                    "legs_climbed": r.legs_climbed,
-                    "climb_time_s": r.climb_time_s,
-                    "sim_time_s": r.sim_time_s,
-                    "min_mos_m": r.min_mos_m,
-                    "min_mos_four_m": r.min_mos_four_m,
-                    "max_load_imbalance": r.max_load_imbalance,
-                    "max_load_deviation_three": r.max_load_deviation_three,
-                    "max_cog_error_m": r.max_cog_error_m,
-                    "max_mos_overestimate_m": r.max_mos_overestimate_m,
-                    "min_estimated_mos_m": r.min_estimated_mos_m,
-                    "max_tilt_deg": r.max_tilt_deg,
-                    "link_contact_ticks": r.link_contact_ticks,
-                    "wall_time_s": r.wall_time_s,
-                    "reason": r.reason,
-                })
+                let mut j = r.to_json();
+                j.insert(
+                    "levels".into(),
+                    names
+                        .iter()
+                        .zip(l)
+                        .map(|(n, v)| (n.to_string(), json!(v)))
+                        .collect::<serde_json::Map<_, _>>()
+                        .into(),
+                );
+                serde_json::Value::Object(j)
             })
             .collect();
         writeln!(

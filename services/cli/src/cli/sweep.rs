@@ -211,25 +211,11 @@ pub fn run(cli: &Cli, args: &SweepArgs, out: &mut dyn Write) -> Result<(), CliEr
                 "highest_climbed_m": highest,
                 "highest_climbed_wheel_diameters": highest.map(|h| h / wheel_diameter_m),
                 "recording": recording.map(|p| p.display().to_string()),
-                "heights": rows.iter().map(|r| json!({
-                    "height_m": r.height_m,
-                    "wheel_diameters": r.height_m / wheel_diameter_m,
-                    "success": r.success,
-                    "fell": r.fell,
-                    "legs_climbed": r.legs_climbed,
-                    "climb_time_s": r.climb_time_s,
-                    "sim_time_s": r.sim_time_s,
-                    "min_mos_m": r.min_mos_m,
-                    "min_mos_four_m": r.min_mos_four_m,
-                    "max_load_imbalance": r.max_load_imbalance,
-                    "max_load_deviation_three": r.max_load_deviation_three,
-                    "max_cog_error_m": r.max_cog_error_m,
-                    "max_mos_overestimate_m": r.max_mos_overestimate_m,
-                    "max_tilt_deg": r.max_tilt_deg,
-                    "link_contact_ticks": r.link_contact_ticks,
-                    "wall_time_s": r.wall_time_s,
-                    "reason": r.reason,
-                })).collect::<Vec<_>>(),
+                "heights": rows.iter().map(|r| {
+                    let mut j = r.to_json();
+                    j.insert("wheel_diameters".into(), json!(r.height_m / wheel_diameter_m));
+                    serde_json::Value::Object(j)
+                }).collect::<Vec<_>>(),
             })
         )?;
     } else {
