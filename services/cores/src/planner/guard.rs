@@ -7,9 +7,9 @@
 //! bound on how far this estimate may overstate the true margin (measured in the envelope by
 //! [`crate::metrics::ClimbMetrics::max_mos_overestimate_m`]).
 
-use nalgebra::{Point2, Point3};
+use nalgebra::{Point2, Point3, Vector3};
 
-use hwlv_model::kinematics::JointAngles;
+use hwlv_model::kinematics::{world_from_platform, JointAngles};
 use hwlv_model::{LegId, RobotModel, SupportPolygon};
 use hwlv_protocol as proto;
 
@@ -103,6 +103,54 @@ pub fn estimate(
     }
 }
 
+/// The guard before a chassis move on locked wheels starts: the move takes every ankle in {P}
+/// by −`d_platform_m` (the wheels stay on the ground, a leg in the air moves with the chassis).
+/// From `ankles_m`, where the move will find them in {P}, each of the `support` legs must end in
+/// reach and inside its joint limits (a leg at its end stop no longer follows, and its spring no
+/// longer reads its load), and the CoG estimate there (the model at those angles, levelled by
+/// the IMU's `roll_rad` and `pitch_rad`) must stand `floor_m` inside their polygon. `None` when
+/// the move may start, else why it may not.
+pub fn check_move(
+    model: &RobotModel,
+    roll_rad: f64,
+    pitch_rad: f64,
+    ankles_m: &[Point3<f64>; 4],
+    support: &[LegId],
+    d_platform_m: &Vector3<f64>,
+    floor_m: f64,
+) -> Option<String> {
+    let moved: [Point3<f64>; 4] = std::array::from_fn(|i| ankles_m[i] - d_platform_m);
+    for l in support {
+        if let Err(e) = model.leg(*l).inverse(&moved[l.index()], 0.0) {
+            return Some(format!("the move would leave {e}"));
+        }
+    }
+    let angles: [JointAngles; 4] = std::array::from_fn(|i| {
+        model.legs[i]
+            .inverse_or_nearest(&moved[i], 0.0)
+            .map_or(model.legs[i].nominal, |q| q.angles)
+    });
+    let cog = model.centre_of_gravity_ground(&angles, roll_rad, pitch_rad);
+    let level = world_from_platform(roll_rad, pitch_rad);
+    let points: Vec<Point2<f64>> = support
+        .iter()
+        .map(|l| {
+            let w = level * moved[l.index()];
+            Point2::new(w.x, w.y)
+        })
+        .collect();
+    let names: Vec<String> = support.iter().map(|l| l.to_string()).collect();
+    match SupportPolygon::from_contacts(&points).map(|p| p.margin_of_stability(&cog)) {
+        Ok(m) if m >= floor_m => None,
+        Ok(m) => Some(format!(
+            "the move would leave the CoG estimate {m:.3} m inside the support of {} \
+             (below {floor_m:.3} m)",
+            names.join(", ")
+        )),
+        Err(_) => Some(format!("{} span no support polygon", names.join(", "))),
+    }
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
@@ -158,6 +206,27 @@ mod tests {
         s.legs[LegId::Leg4.index()].contact = false;
         let why = check(&estimate(&model, &s, Some(LegId::Leg1), 3.0), 0.015).unwrap();
         assert!(why.contains("only 2 sense load"), "{why}");
+    }
+
+    #[test]
+    fn a_chassis_move_that_would_tip_or_overstretch_a_leg_is_refused_before_it_starts() {
+        let model = RobotModel::from_config(&Config::default());
+        let s = standing(&model);
+        let ankles = LegId::ALL.map(|l| Point3::from(s.legs[l.index()].ankle_platform_m));
+        let support = [LegId::Leg2, LegId::Leg3, LegId::Leg4];
+        let check = |d: Vector3<f64>| check_move(&model, 0.0, 0.0, &ankles, &support, &d, 0.015);
+        // Leg 1 lifted where it stands: the CoG stays on the diagonal of legs 2 and 3.
+        let why = check(Vector3::zeros()).unwrap();
+        assert!(
+            why.contains("inside the support of leg2, leg3, leg4"),
+            "{why}"
+        );
+        // The chassis 5 cm back and 5 cm left, over the three: the move may start.
+        assert_eq!(check(Vector3::new(-0.05, 0.05, 0.0)), None);
+        // 0.25 m to the left: the legs cannot follow.
+        let why = check(Vector3::new(-0.05, 0.25, 0.0)).unwrap();
+        assert!(why.starts_with("the move would"), "{why}");
+        assert!(!why.contains("CoG"), "{why}");
     }
 
     #[test]
