@@ -131,19 +131,27 @@ impl Config {
 
     /// The plant's configuration: this one (the controllers') with the physics of the overlay
     /// `text`. A key the controllers must agree on (geometry, robot id, their own keys) is
-    /// refused with the key and the reason.
+    /// refused with the key and the reason where its value differs from theirs (so a whole
+    /// configuration file may serve, with only its physics changed).
     pub fn plant_overlay(&self, text: &str, file: &Path) -> Result<Config, ConfigError> {
-        let values = Config::overlay_values(text, file)?;
-        for (key, _) in &values {
-            if let Some(reason) = not_for_the_plant(key) {
-                return Err(ConfigError::Key {
-                    file: file.to_owned(),
-                    key: key.clone(),
-                    reason,
-                });
+        let mut physics = Vec::new();
+        for (key, value) in Config::overlay_values(text, file)? {
+            let Some(reason) = not_for_the_plant(&key) else {
+                physics.push((key, value));
+                continue;
+            };
+            let pair = [(key, value)];
+            if self.with_values(&pair, file).is_ok_and(|c| c == *self) {
+                continue;
             }
+            let [(key, _)] = pair;
+            return Err(ConfigError::Key {
+                file: file.to_owned(),
+                key,
+                reason,
+            });
         }
-        self.with_values(&values, file)
+        self.with_values(&physics, file)
     }
 
     /// [`Config::plant_overlay`] of the file at `path`.
@@ -204,6 +212,22 @@ mod tests {
             assert!(e.to_string().contains(says), "{e}");
             assert!(e.to_string().contains("plant.toml"), "{e}");
         }
+    }
+
+    #[test]
+    fn a_whole_configuration_file_serves_where_only_its_physics_differ() {
+        let whole = crate::config::DEFAULT_CONFIG_TOML
+            .replace("ground_friction = 0.8", "ground_friction = 0.6");
+        assert_ne!(whole, crate::config::DEFAULT_CONFIG_TOML);
+        let p = plant(&whole).unwrap();
+        assert_eq!(p.environment.ground_friction, 0.6);
+        assert_eq!(
+            (p.leg, p.planner),
+            (Config::default().leg, Config::default().planner)
+        );
+        // Geometry changed in the same file is still refused.
+        let e = plant(&whole.replace("l2_m = 0.125", "l2_m = 0.13")).unwrap_err();
+        assert_eq!(e.key(), Some("leg.l2_m"), "{e}");
     }
 
     #[test]
