@@ -317,6 +317,26 @@ mod tests {
     "#;
 
     #[test]
+    fn every_shipped_envelope_reads_and_builds_each_of_its_cases() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/envelopes");
+        let mut files: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+            .collect();
+        files.sort();
+        assert!(files.len() >= 4, "{files:?}");
+        let c = Config::default();
+        for f in files {
+            let e = Envelope::from_file(&f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+            for levels in e.case_levels().unwrap() {
+                e.case(&levels, &c, &c, 0.1)
+                    .unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+            }
+        }
+    }
+
+    #[test]
     fn the_product_of_the_axes_and_each_case_sets_its_keys() {
         let e = Envelope::from_toml_str(FILE).unwrap();
         assert_eq!(e.product_len(), 12);
