@@ -9,7 +9,8 @@
 //! step's edge.
 //!
 //! `cargo run --release -p hwlv-tests --example climb_trace -- HEIGHT [SECONDS] [STEP_X]`
-//! (`HWLV_STEP_AHEAD=D`: the step D before the front wheels instead, as `hwlv climb` places it)
+//! (`HWLV_STEP_AHEAD=D`: the step D before the front wheels instead, as `hwlv climb` places it;
+//! `HWLV_PLANT_CONFIG=FILE`: the plant's own config, as `--plant-config`)
 #![allow(clippy::unwrap_used)]
 
 use hwlv_cores::leg_control::{CommandPairing, LegControl};
@@ -47,7 +48,12 @@ fn main() {
     };
     // The step's face, wherever it was placed.
     let step_x = terrain.steps.first().map_or(step_x_arg, |b| b.start_x_m);
-    let mut plant = Plant::new(&cfg, &terrain).unwrap();
+    // HWLV_PLANT_CONFIG=FILE: the plant's own config (model error, sensor noise).
+    let plant_cfg = match std::env::var_os("HWLV_PLANT_CONFIG") {
+        Some(f) => Config::from_file(std::path::Path::new(&f)).unwrap(),
+        None => cfg.clone(),
+    };
+    let mut plant = Plant::new(&plant_cfg, &terrain).unwrap();
     let mut sensing = Sensing::new(&cfg);
     let mut planner = GaitPlanner::new(&cfg).unwrap();
     let mut control = LegControl::new(&cfg);
@@ -65,13 +71,14 @@ fn main() {
     let mut min_mos = f64::INFINITY;
     // As in `run_direct`: leg control answers each state with the commands of the one before,
     // the plant applies the targets of the tick before.
-    let mut pairing = CommandPairing::default();
+    let mut pairing = CommandPairing::with_stale(cfg.control.command_stale_s);
     let mut delay = TargetDelay::default();
     let mut linger = (10.0 / dt).round() as u64;
     // The least room any support leg's abduction (encoder) kept to its limits while a leg was
     // lifted, deg, with when and which.
     let mut least_room: Option<(f64, f64, LegId)> = None;
     for _ in 0..(seconds / dt) as u64 {
+        // Read once a tick: each reading draws the sensors' noise.
         let readings = plant.sensors();
         let s = sensing.step(&readings);
         let (cmds, status) = planner.step(&s);
@@ -165,7 +172,7 @@ fn main() {
                     };
                     let edge = nalgebra::Point2::new(step_x - ch[0], height - ch[2]);
                     let enc = hwlv_model::kinematics::JointAngles::from(
-                        plant.sensors().legs[l.index()].joint_angles_rad,
+                        readings.legs[l.index()].joint_angles_rad,
                     );
                     // The truth: the knee (the shank body's origin) to the wheel centre.
                     let lt = &truth.legs[l.index()].links;
@@ -230,9 +237,9 @@ fn main() {
             // at the encoders' angles, levelled by the IMU), beside the true one.
             let offsets = status.lifted_leg.map(|free| {
                 let support: Vec<LegId> = LegId::ALL.into_iter().filter(|l| *l != free).collect();
-                let q = plant
-                    .sensors()
+                let q = readings
                     .legs
+                    .clone()
                     .map(|l| hwlv_model::kinematics::JointAngles::from(l.joint_angles_rad));
                 let cog = plant
                     .model()
@@ -336,7 +343,7 @@ fn main() {
             println!("          ankles in P {}", ap.join(" "));
             // The true contact force (less the wheel's weight) and the sensed one, in {4}.
             let fs_model = hwlv_model::sensor::ForceSensor::from_config(&cfg.sensor);
-            let rd = plant.sensors();
+            let rd = readings.clone();
             let f4: Vec<String> = LegId::ALL
                 .iter()
                 .map(|l| {
@@ -436,6 +443,7 @@ fn main() {
     }
     println!("failure: {:?}", planner.failure());
     let m = whole.metrics();
+    println!("fall: {:?}", m.fall);
     for ((leg, phase), mut v) in devs {
         v.sort_by(f64::total_cmp);
         let q = |p: f64| v[((v.len() - 1) as f64 * p) as usize];
