@@ -157,3 +157,22 @@ impl GaitPlanner {
         }
     }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_front_legs_meet_the_step_first_and_the_rear_ones_once_both_have_climbed() {
+        let mut planner = GaitPlanner::new(&Config::default()).unwrap();
+        let may = |p: &GaitPlanner| LegId::ALL.map(|l| p.may_detect(l));
+        assert_eq!(may(&planner), [true, true, false, false]);
+        planner.climbed[LegId::Leg1.index()] = true;
+        assert_eq!(may(&planner), [false, true, false, false]);
+        planner.climbed[LegId::Leg2.index()] = true;
+        assert_eq!(may(&planner), [false, false, true, true]);
+        planner.climbed[LegId::Leg4.index()] = true;
+        assert_eq!(may(&planner), [false, false, true, false]);
+    }
+}

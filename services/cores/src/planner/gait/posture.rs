@@ -343,3 +343,41 @@ impl GaitPlanner {
         }))
     }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::testing::standing;
+
+    fn vz(c: &proto::LegCommand) -> f64 {
+        match c {
+            proto::LegCommand::TipVelocity { velocity_world_m_s } => velocity_world_m_s[2],
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn levelling_draws_the_loaded_leg_up_and_pushes_the_light_one_down_at_one_height() {
+        let mut planner = GaitPlanner::new(&Config::default()).unwrap();
+        let mut s = standing(&planner.model);
+        s.legs[0].force_world_n[2] += 10.0;
+        s.legs[3].force_world_n[2] -= 10.0;
+        planner.dt_s = 0.001;
+        planner.until = 10.0;
+        let cmds = planner.level_loads(&s).unwrap();
+        let v: Vec<f64> = cmds.iter().map(vz).collect();
+        assert!(v[0] > 0.0 && v[3] < 0.0, "{v:?}");
+        assert!(v[1].abs() < 1e-12 && v[2].abs() < 1e-12, "{v:?}");
+        assert!(
+            v.iter().sum::<f64>().abs() < 1e-12,
+            "the chassis height stays: {v:?}"
+        );
+        // Even loads, held for gait.settle_s: levelled.
+        let s = standing(&planner.model);
+        let dt = planner.dt_s;
+        let ticks = (planner.config.gait.settle_s / dt).ceil() as usize + 1;
+        let done = (0..ticks).any(|_| planner.level_loads(&s).is_none());
+        assert!(done);
+    }
+}

@@ -294,3 +294,26 @@ impl GaitPlanner {
         })
     }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::testing::standing;
+
+    #[test]
+    fn the_cog_hold_moves_the_chassis_towards_the_support_triangle_centroid_at_its_speed() {
+        let mut planner = GaitPlanner::new(&Config::default()).unwrap();
+        planner.dt_s = 0.001;
+        let s = standing(&planner.model);
+        // Leg 1 (front right) lifted: the CoG at the centre stands ahead and to the right of
+        // the centroid of legs 2, 3 and 4.
+        let support = [LegId::Leg2, LegId::Leg3, LegId::Leg4];
+        let v = planner.cog_hold(&s, &support);
+        assert!(v.x < 0.0 && v.y > 0.0, "{v}");
+        let g = &planner.config.gait;
+        assert!(v.x.abs() <= g.cog_hold_speed_m_s + 1e-12, "{v}");
+        assert!(v.y.abs() <= g.cog_hold_speed_m_s + 1e-12, "{v}");
+        assert!(planner.cog_hold_m.norm() > 0.0);
+    }
+}

@@ -150,3 +150,23 @@ impl GaitPlanner {
         )
     }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::testing::standing;
+
+    #[test]
+    fn a_service_gone_or_the_drives_on_their_watchdog_is_a_cause_to_hold_and_names_itself() {
+        let mut planner = GaitPlanner::new(&Config::default()).unwrap();
+        let mut s = standing(&planner.model);
+        assert_eq!(planner.hold_cause(&s), None);
+        s.drives_holding = true;
+        let why = planner.hold_cause(&s).unwrap();
+        assert!(why.contains("watchdog"), "{why}");
+        planner.set_lost(vec![proto::Service::Sensing, proto::Service::LegControl]);
+        let why = planner.hold_cause(&s).unwrap();
+        assert!(why.contains("gone") && why.contains(" and "), "{why}");
+    }
+}
