@@ -257,9 +257,29 @@ fn climb_on_flat_ground_drives_on_reports_no_step_and_records_every_tick() {
         stderr(&o)
     );
 
-    let o = hwlv(&["climb", "--step-height=-1"]);
+    // A negative number reaches the real check, written either way.
+    let ways: [&[&str]; 2] = [
+        &["climb", "--step-height=-1"],
+        &["climb", "--step-height", "-1"],
+    ];
+    for args in ways {
+        let o = hwlv(args);
+        assert_eq!(o.status.code(), Some(2));
+        assert!(stderr(&o).contains("--step-height"), "{}", stderr(&o));
+        assert!(
+            !stderr(&o).contains("unexpected argument"),
+            "{}",
+            stderr(&o)
+        );
+    }
+    let o = hwlv(&["climb", "--step-distance", "-0.3"]);
     assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("--step-height"), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--step-distance"), "{}", stderr(&o));
+    assert!(
+        !stderr(&o).contains("unexpected argument"),
+        "{}",
+        stderr(&o)
+    );
 
     // A fault file with a typo, a missing one, and faults on a run without messages.
     let bad = scratch(

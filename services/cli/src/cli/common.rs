@@ -18,20 +18,30 @@ use crate::error::{bad_input, CliError};
 #[derive(Clone, Debug, Args)]
 pub struct Scenario {
     /// Height of the step, m (0: flat ground). Default: the configured terrain's first step.
-    #[arg(long, value_name = "M")]
+    #[arg(long, value_name = "M", allow_negative_numbers = true)]
     pub step_height: Option<f64>,
     /// Distance from the front wheels to the step face at the start, m.
-    #[arg(long, value_name = "M", default_value_t = 0.3)]
+    #[arg(
+        long,
+        value_name = "M",
+        default_value_t = 0.3,
+        allow_negative_numbers = true
+    )]
     pub step_distance: f64,
     /// Most sim time to run, s.
-    #[arg(long, default_value_t = 200.0)]
+    #[arg(long, default_value_t = 200.0, allow_negative_numbers = true)]
     pub seconds: f64,
     /// Bound on the plant's wait for each tick's joint targets, ms.
     #[arg(long, default_value_t = 500)]
     pub max_wait_ms: u64,
     /// In lockstep, how long the plant waits for an answer before it sends a barrier round the
     /// loop (a lost answer is then known lost in one round trip), ms.
-    #[arg(long, value_name = "MS", default_value_t = 2.0)]
+    #[arg(
+        long,
+        value_name = "MS",
+        default_value_t = 2.0,
+        allow_negative_numbers = true
+    )]
     pub barrier_ms: f64,
     /// Who sets the pace: `lockstep` (each tick waits for its joint targets; deterministic) or
     /// `realtime` (the plant steps at wall-clock pace with the newest targets it has).

@@ -35,10 +35,10 @@ pub struct SweepArgs {
     pub plant_config: Option<PathBuf>,
     /// Distance of the step's face ahead of the front wheels at the start, m (default: the
     /// envelope's, else 0.3).
-    #[arg(long, value_name = "M")]
+    #[arg(long, value_name = "M", allow_negative_numbers = true)]
     pub step_distance: Option<f64>,
     /// Sim time each climb may take at most, s (default: the envelope's, else 300).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub seconds: Option<f64>,
     /// Climbs run at a time. Default: the machine's cores.
     #[arg(long, value_name = "N")]
