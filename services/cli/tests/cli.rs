@@ -258,28 +258,21 @@ fn climb_on_flat_ground_drives_on_reports_no_step_and_records_every_tick() {
     );
 
     // A negative number reaches the real check, written either way.
-    let ways: [&[&str]; 2] = [
-        &["climb", "--step-height=-1"],
-        &["climb", "--step-height", "-1"],
+    let ways: [(&[&str], &str); 3] = [
+        (&["climb", "--step-height=-1"], "--step-height"),
+        (&["climb", "--step-height", "-1"], "--step-height"),
+        (&["climb", "--step-distance", "-0.3"], "--step-distance"),
     ];
-    for args in ways {
+    for (args, flag) in ways {
         let o = hwlv(args);
         assert_eq!(o.status.code(), Some(2));
-        assert!(stderr(&o).contains("--step-height"), "{}", stderr(&o));
+        assert!(stderr(&o).contains(flag), "{}", stderr(&o));
         assert!(
             !stderr(&o).contains("unexpected argument"),
             "{}",
             stderr(&o)
         );
     }
-    let o = hwlv(&["climb", "--step-distance", "-0.3"]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("--step-distance"), "{}", stderr(&o));
-    assert!(
-        !stderr(&o).contains("unexpected argument"),
-        "{}",
-        stderr(&o)
-    );
 
     // A fault file with a typo, a missing one, and faults on a run without messages.
     let bad = scratch(
