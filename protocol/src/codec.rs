@@ -33,7 +33,7 @@ pub const MAGIC: [u8; 4] = *b"HWLV";
 
 /// Version of the wire format. Any change to the bytes of any message, or to the meaning or
 /// unit of a field, bumps it; receivers refuse every other version.
-pub const PROTOCOL_VERSION: u16 = 4;
+pub const PROTOCOL_VERSION: u16 = 5;
 
 /// Length of the fixed frame prefix (magic, version, kind, reserved, length), in bytes.
 pub const FRAME_PREFIX_LEN: usize = 12;

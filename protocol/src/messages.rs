@@ -373,8 +373,9 @@ pub struct LegSensing {
     pub contact: bool,
     /// A step face was detected in front of this wheel.
     pub step_detected: bool,
-    /// Distance the wheel has rolled since start, by its encoder (angle × radius, forward
-    /// positive), m: the only odometry the robot has.
+    /// The wheel's turn about its axle in {W} × radius (forward positive), m: the encoder's
+    /// angle plus the turn of the shank it is mounted on. Its change is the distance rolled over
+    /// the ground, the only odometry the robot has (a braked wheel on a pitching leg rolls too).
     pub wheel_travel_m: f64,
 }
 

@@ -9,9 +9,9 @@
 //!
 //! Time comes from the messages (sim time), never from a wall clock.
 
-use nalgebra::{Point2, Vector3};
+use nalgebra::{Point2, Rotation3, Vector3};
 
-use hwlv_model::kinematics::{world_from_platform, JointAngles};
+use hwlv_model::kinematics::{world_from_platform, JointAngles, LegGeometry};
 use hwlv_model::sensor::world_from_sensor;
 use hwlv_model::{centre_of_pressure, Config, LegId, RobotModel, SpringDeflection};
 use hwlv_protocol as proto;
@@ -56,6 +56,24 @@ impl Sensing {
     /// The weight hanging below one linear spring: an unloaded leg reads minus this.
     pub fn hanging_weight_n(&self) -> f64 {
         self.hanging_n
+    }
+
+    /// The wheel's turn about its forward-rolling axis (−z4) in {W}, rad: the encoder measures
+    /// it against the spring's tip, which turns with the torsion spring, the pitch joints and
+    /// the chassis. A wheel braked on a pitching shank rolls on the ground, so the encoder alone
+    /// is not odometry (a leg folding by 70° carries its wheel about 5 cm).
+    fn wheel_roll_rad(
+        &self,
+        l: &proto::LegReading,
+        q: &JointAngles,
+        w_from_p: &Rotation3<f64>,
+        w_from_4: &Rotation3<f64>,
+    ) -> f64 {
+        let axle_w = -(w_from_4 * Vector3::z());
+        l.wheel_angle_rad
+            + l.spring_torsion_rad
+            + LegGeometry::ankle_turn_about_axle_rad(q)
+            + w_from_p.scaled_axis().dot(&axle_w)
     }
 
     /// Computes the sensing state for one reading.
@@ -131,7 +149,8 @@ impl Sensing {
                 ankle_world_m: ankle_w.coords.into(),
                 contact,
                 step_detected: pushed && self.below_s[i] >= self.hold_s,
-                wheel_travel_m: r.legs[i].wheel_angle_rad * self.model.wheel_radius_m,
+                wheel_travel_m: self.wheel_roll_rad(l, &q, &w_from_p, &w_from_4)
+                    * self.model.wheel_radius_m,
             };
         }
         let loads = if loads.len() == points.len() {
@@ -244,6 +263,27 @@ mod tests {
         let out = s.step(&r);
         assert_eq!(out.legs[2].contact_force_world_n, None);
         assert!(out.legs[1].contact_force_world_n.is_some());
+    }
+
+    #[test]
+    fn the_odometry_counts_the_shanks_turn_beside_the_wheel_encoder() {
+        let c = Config::default();
+        let r = c.wheel.radius_m;
+        let mut s = Sensing::new(&c);
+        let f = [Vector3::new(0.0, 0.0, 20.0); 4];
+        let first = reading(&c, f, 0);
+        let before = s.step(&first);
+        // Leg 1's shank turns by 0.3 rad about z4 (θ2 + θ3) on a braked wheel: the wheel turns
+        // with it, backwards by 0.3 r. Leg 2's wheel turns forward by 1 rad on its joint: r.
+        let mut next = reading(&c, f, 1_000_000);
+        next.legs[0].joint_angles_rad[1] += 0.5;
+        next.legs[0].joint_angles_rad[2] -= 0.2;
+        next.legs[1].wheel_angle_rad += 1.0;
+        let after = s.step(&next);
+        let rolled = |i: usize| after.legs[i].wheel_travel_m - before.legs[i].wheel_travel_m;
+        assert!((rolled(0) + 0.3 * r).abs() < 1e-12, "{}", rolled(0));
+        assert!((rolled(1) - r).abs() < 1e-12, "{}", rolled(1));
+        assert!(rolled(2).abs() < 1e-12 && rolled(3).abs() < 1e-12);
     }
 
     #[test]

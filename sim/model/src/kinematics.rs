@@ -182,6 +182,13 @@ impl LegGeometry {
         world_from_platform(roll_rad, pitch_rad) * self.ankle_in_platform(q)
     }
 
+    /// How far {4} has turned about −z4, the wheel's forward-rolling axis, relative to {P}: the
+    /// pitch joints turn it by θ2 + θ3 about +z4 (`0R4`). A wheel braked on its shank turns,
+    /// and rolls on the ground, by this much as the leg pitches; the wheel's encoder does not see it.
+    pub fn ankle_turn_about_axle_rad(q: &JointAngles) -> f64 {
+        -(q[1] + q[2])
+    }
+
     /// Rotation of the ankle frame {4} in {0}, `0R4`.
     pub fn hip0_from_ankle_rotation(&self, q: &JointAngles) -> Rotation3<f64> {
         // {2} is RotZ(θ1) · RotX(π/2) · RotZ(θ2); {3} and {4} add RotZ(θ3).
