@@ -18,25 +18,28 @@ impl GaitPlanner {
                 return self.hold_all();
             }
             // A leg that stops going down has reached the end of its reach and can press no
-            // harder: a wheel that touches there has landed; one that does not found no ground.
+            // harder.
             if a.z < self.lowest.0 - 0.001 {
                 self.lowest = (a.z, self.now);
             }
             let at_reach = self.now - self.lowest.1 > g.stall_s;
-            if at_reach && fz > self.config.detection.contact_force_n {
-                self.land(s, leg, "at the end of its reach");
-                return self.hold_all();
-            }
             if a.z < self.ground_z - 0.02 {
                 self.fail(format!("{leg}: no ground found below the edge"));
                 return self.hold_all();
             }
             if at_reach {
-                // Out of reach above the tread: lower the chassis on the support legs (their
-                // tips rise in {P}), up to max_lower_m, until the wheel touches.
+                // At the end of its reach above the tread, or touching it too lightly to carry:
+                // lower the chassis on the support legs (their tips rise in {P}), up to
+                // max_lower_m, until the wheel carries as a landing does (touchdown_force_n).
+                // Where it does not, a wheel that touches has landed at the end of its reach
+                // and one that does not found no ground.
                 let until = *self.lowering_until.get_or_insert_with(|| {
                     self.now + g.max_lower_m / g.shift_speed_m_s + g.settle_s
                 });
+                if self.now >= until && fz > self.config.detection.contact_force_n {
+                    self.land(s, leg, "at the end of its reach");
+                    return self.hold_all();
+                }
                 if self.now >= until {
                     self.fail(format!(
                         "{leg}: no ground found below the edge within reach, with the chassis \
@@ -154,15 +157,21 @@ impl GaitPlanner {
     }
 
     /// After a failure: a free leg in the air goes back down until its wheel is loaded, so the
-    /// robot holds on four wheels; everything else holds where it is.
+    /// robot holds on four wheels; everything else holds where it is. A leg that stops going
+    /// down over the support wheels without its wheel loaded is held up by something else (its
+    /// shank on the step's edge): pressed on, it would lift the chassis off a support wheel, so
+    /// it stops where it is and the robot holds on three.
     pub(super) fn failed_hold(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
         let mut cmds = self.hold_all();
         let Some(leg) = self.lifted else { return cmds };
-        let g = &self.config.gait;
+        let g = self.config.gait.clone();
         let fz = self.load_n(s, leg);
         let a = Self::ankle(s, leg);
-        if self.state == Hold::Lowering.into() && a.z < self.lowest.0 - 0.001 {
-            self.lowest = (a.z, self.now);
+        // Over the support wheels, not in {P}: a leg pressing the chassis up still goes down
+        // in {P}.
+        let over = Self::over_support(s, leg).z;
+        if self.state == Hold::Lowering.into() && over < self.lowest.0 - 0.001 {
+            self.lowest = (over, self.now);
         }
         let stalled = self.now - self.lowest.1 > g.stall_s;
         let contact = self.config.detection.contact_force_n;
@@ -177,6 +186,18 @@ impl GaitPlanner {
                 self.state = Hold::Holding.into();
                 self.targets[leg.index()] = None;
                 cmds[leg.index()] = proto::LegCommand::Brake;
+            }
+            GaitState::Failed(Hold::Lowering) if stalled => {
+                self.state = Hold::Holding.into();
+                self.targets[leg.index()] = Some(a);
+                cmds[leg.index()] = Self::tip_to(a, g.free_leg_speed_m_s);
+                // The climb's failure stays the run's reason.
+                let why = self.failure.clone().unwrap_or_default();
+                self.push_event(format!(
+                    "{why} | {leg} stopped going down with its wheel unloaded ({fz:.1} N): \
+                     something other than its wheel holds it; it stays where it is, the robot \
+                     on three wheels"
+                ));
             }
             GaitState::Failed(Hold::Lowering) => {
                 cmds[leg.index()] = proto::LegCommand::TipVelocity {
@@ -222,5 +243,53 @@ mod tests {
                 .all(|c| !matches!(c, proto::LegCommand::TipVelocity { .. })),
             "{cmds:?}"
         );
+    }
+
+    #[test]
+    fn after_a_failure_a_free_leg_held_up_by_something_else_than_its_wheel_stops_where_it_is() {
+        let mut planner = GaitPlanner::new(&Config::default()).unwrap();
+        let mut s = standing(&planner.model);
+        let leg = LegId::Leg4;
+        s.legs[leg.index()].contact = false;
+        s.legs[leg.index()].force_world_n = [0.0, 0.0, -planner.hanging_n];
+        planner.lifted = Some(leg);
+        planner.state = GaitState::Failed(Hold::Stopping);
+        planner.failed_hold(&s);
+        // Its shank rests on the edge: the leg goes no lower over the support wheels, and its
+        // wheel carries nothing.
+        let dt = 0.01;
+        let mut t = 0.0;
+        let mut cmds = planner.failed_hold(&s);
+        while planner.state == Hold::Lowering.into() && t < 1.0 {
+            t += dt;
+            planner.now += dt;
+            cmds = planner.failed_hold(&s);
+        }
+        assert_eq!(
+            planner.state,
+            Hold::Holding.into(),
+            "still lowering after {t:.2} s"
+        );
+        assert!(
+            t <= planner.config.gait.stall_s + 2.0 * dt,
+            "stopped after {t:.2} s"
+        );
+        let a = s.legs[leg.index()].ankle_platform_m;
+        assert!(
+            matches!(cmds[leg.index()], proto::LegCommand::TipPosition { target_platform_m, .. } if target_platform_m == a),
+            "{cmds:?}"
+        );
+        // It holds there, and the support legs stay braked.
+        let cmds = planner.failed_hold(&s);
+        assert!(matches!(
+            cmds[leg.index()],
+            proto::LegCommand::TipPosition { .. }
+        ));
+        assert!(LegId::ALL
+            .into_iter()
+            .filter(|l| *l != leg)
+            .all(|l| cmds[l.index()] == proto::LegCommand::Brake));
+        let event = planner.pending_event.clone().unwrap_or_default();
+        assert!(event.contains("something other than its wheel"), "{event}");
     }
 }
