@@ -22,10 +22,16 @@ impl GaitPlanner {
         ) {
             return;
         }
+        // A free leg that has touched down stands again: its whole contact force counts as a
+        // support leg's (its spring alone reads a stretched leg's load short).
+        let landed = matches!(
+            self.state,
+            GaitState::Touchdown(Landing::Landed) | GaitState::Reloading(_)
+        );
         let est = guard::estimate(
             &self.model,
             s,
-            self.lifted,
+            self.lifted.filter(|_| !landed),
             self.config.detection.contact_force_n,
         );
         // Fewer than three legs sensing load must last as long as a detection does
@@ -168,5 +174,32 @@ mod tests {
         planner.set_lost(vec![proto::Service::Sensing, proto::Service::LegControl]);
         let why = planner.hold_cause(&s).unwrap();
         assert!(why.contains("gone") && why.contains(" and "), "{why}");
+    }
+
+    #[test]
+    fn a_free_leg_that_has_touched_down_counts_its_whole_force_as_support() {
+        let config = Config::default();
+        // Standing square, leg 1 the free leg: its spring reads less than the contact
+        // threshold, its whole contact force 15 N. Without it the CoG lies on the diagonal of
+        // legs 2 and 3.
+        let state = |phase: GaitState| {
+            let mut planner = GaitPlanner::new(&config).unwrap();
+            let mut s = standing(&planner.model);
+            let quarter = 0.25 * planner.model.total_weight_n();
+            for l in &mut s.legs {
+                l.contact_force_world_n = Some([0.0, 0.0, quarter]);
+            }
+            s.legs[0].contact = false;
+            s.legs[0].contact_force_world_n = Some([0.0, 0.0, 15.0]);
+            planner.lifted = Some(LegId::Leg1);
+            planner.state = phase;
+            planner.guard(&s);
+            planner.phase()
+        };
+        // In the air (shifting) it is not support, and the margin is gone.
+        assert_eq!(state(Shift::Shifting.into()), Phase::Failed);
+        // Landed, and while the chassis moves back onto it, it is.
+        assert_eq!(state(Landing::Landed.into()), Phase::Touchdown);
+        assert_eq!(state(Reload::ShiftingBack.into()), Phase::Reloading);
     }
 }
