@@ -385,10 +385,7 @@ impl Config {
 
     /// Parses and validates TOML text; `file` names the source in errors.
     pub fn from_toml_str(text: &str, file: &Path) -> Result<Config, ConfigError> {
-        let table: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Syntax {
-            file: file.to_owned(),
-            reason: one_line(&e.to_string()),
-        })?;
+        let table: toml::Table = toml::from_str(text).map_err(|e| syntax_error(file, &e))?;
         let config: Config =
             serde_path_to_error::deserialize(table).map_err(|e| key_error(file, e))?;
         config.validate(file)?;
@@ -404,6 +401,15 @@ impl Config {
     pub fn to_toml_string(&self) -> String {
         // Serialising plain numbers, strings and arrays cannot fail.
         toml::to_string(self).unwrap_or_default()
+    }
+}
+
+/// A TOML syntax error as the parser draws it: line, column and the offending line with a caret
+/// under the fault, on lines of their own.
+fn syntax_error(file: &Path, e: &toml::de::Error) -> ConfigError {
+    ConfigError::Syntax {
+        file: file.to_owned(),
+        reason: e.to_string().trim_end().to_owned(),
     }
 }
 

@@ -7,7 +7,7 @@
 
 use std::path::Path;
 
-use super::{one_line, Config, ConfigError};
+use super::{one_line, syntax_error, Config, ConfigError};
 
 /// Where the plant may differ from the model the controllers use: the physics (masses,
 /// friction, servo and spring constants, the wheel's collision shape, the simulation and its
@@ -120,10 +120,7 @@ impl Config {
         text: &str,
         file: &Path,
     ) -> Result<Vec<(String, toml::Value)>, ConfigError> {
-        let table: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Syntax {
-            file: file.to_owned(),
-            reason: one_line(&e.to_string()),
-        })?;
+        let table: toml::Table = toml::from_str(text).map_err(|e| syntax_error(file, &e))?;
         let mut out = Vec::new();
         leaves(&table, "", &mut out);
         Ok(out)

@@ -67,6 +67,19 @@ fn syntax_error_names_file() {
 }
 
 #[test]
+fn a_syntax_error_keeps_its_line_column_and_caret() {
+    let text = "[gait]\nfoo = = 1\n";
+    let e = Config::from_toml_str(text, Path::new("broken.toml")).unwrap_err();
+    let shown = e.to_string();
+    assert!(shown.contains("line 2, column 7"), "{shown}");
+    let lines: Vec<&str> = shown.lines().collect();
+    // The offending line, and the caret under its second `=` on the next.
+    let at = lines.iter().position(|l| l.ends_with("foo = = 1")).unwrap();
+    let bad = lines[at].find("foo").unwrap() + "foo = ".len();
+    assert_eq!(lines[at + 1].find('^'), Some(bad), "{shown}");
+}
+
+#[test]
 fn negative_mass_and_stiffness_are_refused() {
     let e = with("body_mass_kg = 5.0", "body_mass_kg = -5.0").unwrap_err();
     assert_eq!(e.key(), Some("chassis.body_mass_kg"));
