@@ -217,8 +217,10 @@ fn assert_failed_safe(c: &Config, run: &DirectRun, why: &str, wheels: usize) {
     assert!(failure.contains(why), "{failure}");
     assert!(run.report.metrics.min_mos_m.unwrap() >= c.planner.min_mos_m);
     let t = run.plant.truth();
+    // Standing: at most as low as a touchdown lowers it on purpose (gait.max_lower_m below its
+    // nominal 0.315 m), and 1 cm more for the legs' sag.
     assert!(
-        t.chassis.position_m[2] > 0.28,
+        t.chassis.position_m[2] > 0.315 - c.gait.max_lower_m - 0.01,
         "the chassis stands: {:?}",
         t.chassis.position_m
     );

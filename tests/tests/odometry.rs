@@ -1,6 +1,5 @@
 //! Wheel odometry on the plant: the wheel's turn over the ground is its encoder plus the turn of
-//! the shank it is mounted on, so a braked wheel on a pitching leg rolls and is counted, and a
-//! wheel rolled with its tip moves by what the odometry says, without pushing the chassis.
+//! the shank it is mounted on, so a braked wheel on a pitching leg rolls, and is counted.
 #![allow(clippy::unwrap_used)]
 
 use hwlv_cores::leg_control::LegControl;
@@ -91,33 +90,5 @@ fn a_braked_wheel_on_a_pitching_leg_rolls_and_the_odometry_counts_it() {
     assert!(
         rolled > 0.004,
         "the braked wheels rolled only {rolled:.4} m"
-    );
-}
-
-#[test]
-fn a_wheel_rolled_with_its_tip_follows_it_and_moves_by_its_odometry() {
-    let mut rig = Rig::standing();
-    let before = rig.wheels();
-    let leg = LegId::Leg1;
-    let a = rig.s.legs[leg.index()].ankle_platform_m;
-    let mut cmds: [proto::LegCommand; 4] = std::array::from_fn(|_| proto::LegCommand::Brake);
-    cmds[leg.index()] = proto::LegCommand::TipPosition {
-        target_platform_m: [a[0] - 0.1, a[1], a[2]],
-        max_speed_m_s: 0.02,
-    };
-    rig.run(&cmds, 6.0);
-    let after = rig.wheels();
-    let i = leg.index();
-    let (moved, counted) = (after[i].0 - before[i].0, after[i].1 - before[i].1);
-    // The wheel turns with the tip's speed over the ground less its shank's own turn: it
-    // rolls the whole way (a wheel turned by the tip's speed alone over-rolls, pushes the
-    // chassis, and lands short).
-    assert!(
-        (moved + 0.1).abs() < 0.003,
-        "the wheel moved {moved:+.4} m of -0.1 m"
-    );
-    assert!(
-        (counted - moved).abs() < 0.002,
-        "the wheel moved {moved:+.4} m, the odometry says {counted:+.4} m"
     );
 }

@@ -8,15 +8,14 @@
 //! locked wheels. Joint targets follow by inverse kinematics of
 //! the commanded tip, with the joint-rate feed-forward `θ̇ = J⁺ v` from the damped pseudo-inverse
 //! of the Jacobian. A stance leg whose tip moves along the ground turns its wheel by eq. (7):
-//! `|ω| = |v| / r_w`, direction of `F × v`, over the ground: the wheel's joint is driven at that
-//! less the turn of the shank it sits on (θ̇2 + θ̇3), or the wheel over-rolls and pushes the chassis.
+//! `|ω| = |v| / r_w`, direction of `F × v`.
 //!
 //! A command repeated with the same parameters continues the motion it started (the planner
 //! sends its commands every tick); a changed command starts anew from where the tip is.
 
 use nalgebra::{Matrix3, Point3, Vector3};
 
-use hwlv_model::kinematics::{world_from_platform, JointAngles, LegGeometry};
+use hwlv_model::kinematics::{world_from_platform, JointAngles};
 use hwlv_model::{Config, LegId, RobotModel};
 use hwlv_protocol as proto;
 
@@ -579,16 +578,9 @@ impl LegControl {
                     }
                 }
             }
-            let qdot = damped_inverse(
-                &model.leg(leg).jacobian_platform(&st.angles),
-                self.damping_m,
-            ) * v_p;
-            // Slew the wheel rate; a brake acts at once. Eq. (7) is the wheel's turn over the
-            // ground; its joint turns it against the shank, which the pitch joints turn too
-            // (linear in the rates, so the angle's function gives the rate).
+            // Slew the wheel rate; a brake acts at once.
             let wheel = match wheel {
                 proto::WheelCommand::Velocity { rad_s } => {
-                    let rad_s = rad_s - LegGeometry::ankle_turn_about_axle_rad(&qdot);
                     let step = self.wheel_accel * dt;
                     st.wheel_rad_s += (rad_s - st.wheel_rad_s).clamp(-step, step);
                     proto::WheelCommand::Velocity {
@@ -600,6 +592,10 @@ impl LegControl {
                     other
                 }
             };
+            let qdot = damped_inverse(
+                &model.leg(leg).jacobian_platform(&st.angles),
+                self.damping_m,
+            ) * v_p;
             out[i] = proto::LegJointTarget {
                 position_rad: st.angles.into(),
                 velocity_rad_s: qdot.into(),

@@ -367,8 +367,7 @@ fn a_chassis_shift_held_by_the_drives_watchdog_resumes_to_the_same_goal() {
     }
 }
 
-/// The wheel's rate over the ground on leg 3 after 0.4 s of `cmd` (past the rate's slew): its
-/// joint's rate plus the turn of its shank (θ̇2 + θ̇3 about +z4, the rolling axis being −z4).
+/// The wheel rate of leg 3 after 0.4 s of `cmd` (past the rate's slew).
 fn rolling_under(cmd: proto::LegCommand) -> f64 {
     let c = Config::default();
     let mut lc = LegControl::new(&c);
@@ -379,9 +378,8 @@ fn rolling_under(cmd: proto::LegCommand) -> f64 {
     for _ in 0..400 {
         t = lc.step(&s, &cmds, 0.001);
     }
-    let qdot = t.legs[2].velocity_rad_s;
     match t.legs[2].wheel {
-        proto::WheelCommand::Velocity { rad_s } => rad_s - (qdot[1] + qdot[2]),
+        proto::WheelCommand::Velocity { rad_s } => rad_s,
         ref w => panic!("{w:?}"),
     }
 }
@@ -398,9 +396,8 @@ fn a_stance_leg_rolls_its_wheel_by_eq_7_along_the_ground_and_not_along_the_norma
         max_speed_m_s: 0.05,
     });
     assert!((rate - 0.05 / c.wheel.radius_m).abs() < 1e-9, "{rate}");
-    // Straight down, pressing the ground: nothing to roll over the ground (as printed, eq. 7
-    // would drive the wheel along the ground at the tip's speed); its joint turns against the
-    // pitching shank.
+    // Straight down, pressing the ground: nothing to roll (as printed, eq. 7 would drive the
+    // wheel along the ground at the tip's speed).
     let rate = rolling_under(proto::LegCommand::TipVelocity {
         velocity_world_m_s: [0.0, 0.0, -0.02],
     });
