@@ -99,7 +99,8 @@ fn encode_into_reuses_and_clears_the_buffer() {
 
 #[test]
 fn wrong_version_is_refused() {
-    for version in [0u16, 1, 2, 3, 5, 0x0400, u16::MAX] {
+    let v = PROTOCOL_VERSION;
+    for version in [0u16, 1, v - 1, v + 1, v << 8, u16::MAX] {
         let mut bytes = frame(common::sensor_readings());
         bytes[4..6].copy_from_slice(&version.to_le_bytes());
         let err = decode(&bytes).unwrap_err();

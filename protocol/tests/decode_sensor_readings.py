@@ -42,7 +42,7 @@ def main() -> int:
     line("drives_holding", msg["drives_holding"])
 
     # The recipe must also refuse what the Rust decoder refuses.
-    for broken in (frame[:-1], frame + b"\0", frame[:4] + b"\x05" + frame[5:]):
+    for broken in (frame[:-1], frame + b"\0", frame[:4] + bytes([frame[4] + 1]) + frame[5:]):
         try:
             namespace["decode_sensor_readings"](broken)
         except (ValueError, IndexError, __import__("struct").error):
