@@ -31,7 +31,7 @@ impl Rig {
         rig
     }
 
-    /// `seconds` of the same commands, then a second braked to settle.
+    /// `seconds` of the same commands.
     fn run(&mut self, cmds: &[proto::LegCommand; 4], seconds: f64) {
         let dt = self.plant.time_step_s();
         for _ in 0..(seconds / dt).round() as u64 {

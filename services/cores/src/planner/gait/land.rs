@@ -36,11 +36,11 @@ impl GaitPlanner {
                 let until = *self.lowering_until.get_or_insert_with(|| {
                     self.now + g.max_lower_m / g.shift_speed_m_s + g.settle_s
                 });
-                if self.now >= until && fz > self.config.detection.contact_force_n {
-                    self.land(s, leg, "at the end of its reach");
-                    return self.hold_all();
-                }
                 if self.now >= until {
+                    if fz > self.config.detection.contact_force_n {
+                        self.land(s, leg, "at the end of its reach");
+                        return self.hold_all();
+                    }
                     self.fail(format!(
                         "{leg}: no ground found below the edge within reach, with the chassis \
                          {:.3} m lower",
@@ -164,7 +164,10 @@ impl GaitPlanner {
     pub(super) fn failed_hold(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
         let mut cmds = self.hold_all();
         let Some(leg) = self.lifted else { return cmds };
-        let g = self.config.gait.clone();
+        let (stall_s, touchdown_n, speed) = {
+            let g = &self.config.gait;
+            (g.stall_s, g.touchdown_force_n, g.free_leg_speed_m_s)
+        };
         let fz = self.load_n(s, leg);
         let a = Self::ankle(s, leg);
         // Over the support wheels, not in {P}: a leg pressing the chassis up still goes down
@@ -173,16 +176,14 @@ impl GaitPlanner {
         if self.state == Hold::Lowering.into() && over < self.lowest.0 - 0.001 {
             self.lowest = (over, self.now);
         }
-        let stalled = self.now - self.lowest.1 > g.stall_s;
+        let stalled = self.now - self.lowest.1 > stall_s;
         let contact = self.config.detection.contact_force_n;
         match self.state {
             GaitState::Failed(Hold::Stopping) if self.now >= self.until => {
                 self.state = Hold::Lowering.into();
                 self.lowest = (f64::INFINITY, self.now);
             }
-            GaitState::Failed(Hold::Lowering)
-                if fz > g.touchdown_force_n || (stalled && fz > contact) =>
-            {
+            GaitState::Failed(Hold::Lowering) if fz > touchdown_n || (stalled && fz > contact) => {
                 self.state = Hold::Holding.into();
                 self.targets[leg.index()] = None;
                 cmds[leg.index()] = proto::LegCommand::Brake;
@@ -190,7 +191,7 @@ impl GaitPlanner {
             GaitState::Failed(Hold::Lowering) if stalled => {
                 self.state = Hold::Holding.into();
                 self.targets[leg.index()] = Some(a);
-                cmds[leg.index()] = Self::tip_to(a, g.free_leg_speed_m_s);
+                cmds[leg.index()] = Self::tip_to(a, speed);
                 // The climb's failure stays the run's reason.
                 let why = self.failure.clone().unwrap_or_default();
                 self.push_event(format!(
@@ -201,7 +202,7 @@ impl GaitPlanner {
             }
             GaitState::Failed(Hold::Lowering) => {
                 cmds[leg.index()] = proto::LegCommand::TipVelocity {
-                    velocity_world_m_s: [0.0, 0.0, -g.free_leg_speed_m_s],
+                    velocity_world_m_s: [0.0, 0.0, -speed],
                 };
             }
             _ => {}
@@ -216,17 +217,23 @@ mod tests {
     use super::*;
     use crate::testing::standing;
 
-    #[test]
-    fn after_a_failure_the_free_leg_goes_down_until_it_carries_and_then_everything_holds() {
+    /// A planner that has just failed with `leg` in the air (a leg in the air reads about minus
+    /// its hanging weight), past its stop: lowering it.
+    fn failed_with_in_the_air(leg: LegId) -> (GaitPlanner, proto::SensingState) {
         let mut planner = GaitPlanner::new(&Config::default()).unwrap();
         let mut s = standing(&planner.model);
-        let leg = LegId::Leg2;
-        // In the air a leg reads about minus its hanging weight.
         s.legs[leg.index()].contact = false;
         s.legs[leg.index()].force_world_n = [0.0, 0.0, -planner.hanging_n];
         planner.lifted = Some(leg);
         planner.state = GaitState::Failed(Hold::Stopping);
         planner.failed_hold(&s);
+        (planner, s)
+    }
+
+    #[test]
+    fn after_a_failure_the_free_leg_goes_down_until_it_carries_and_then_everything_holds() {
+        let leg = LegId::Leg2;
+        let (mut planner, mut s) = failed_with_in_the_air(leg);
         assert_eq!(planner.state, Hold::Lowering.into());
         let cmds = planner.failed_hold(&s);
         assert!(
@@ -247,14 +254,8 @@ mod tests {
 
     #[test]
     fn after_a_failure_a_free_leg_held_up_by_something_else_than_its_wheel_stops_where_it_is() {
-        let mut planner = GaitPlanner::new(&Config::default()).unwrap();
-        let mut s = standing(&planner.model);
         let leg = LegId::Leg4;
-        s.legs[leg.index()].contact = false;
-        s.legs[leg.index()].force_world_n = [0.0, 0.0, -planner.hanging_n];
-        planner.lifted = Some(leg);
-        planner.state = GaitState::Failed(Hold::Stopping);
-        planner.failed_hold(&s);
+        let (mut planner, s) = failed_with_in_the_air(leg);
         // Its shank rests on the edge: the leg goes no lower over the support wheels, and its
         // wheel carries nothing.
         let dt = 0.01;
