@@ -356,3 +356,54 @@ impl GaitPlanner {
         cmds
     }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::testing::standing;
+
+    #[test]
+    fn a_free_leg_at_the_face_rolls_back_before_a_chassis_move_that_would_lean_it_onto_the_edge()
+    {
+        let mut planner = GaitPlanner::new(&Config::default()).unwrap();
+        let mut s = standing(&planner.model);
+        let leg = LegId::Leg4;
+        // The chassis raised for the last leg: the rear leg at the face stands stretched.
+        s.legs[leg.index()].ankle_platform_m[2] = -0.27;
+        let step = Vector3::new(0.06, 0.0, 0.0);
+        // Before any leg has climbed the step's height is unknown: the leg stays.
+        assert!(!planner.free_leg_backs_off(&s, leg, &step));
+        // Three legs climbed a 0.16 m step; leg 4's wheel stands at the face.
+        for l in [LegId::Leg1, LegId::Leg2, LegId::Leg3] {
+            planner.climbed[l.index()] = true;
+            planner.heights[l.index()] = 0.16;
+        }
+        let a = Point3::from(s.legs[leg.index()].ankle_platform_m);
+        let edge_x = a.x + planner.model.wheel_radius_m;
+        let want = planner.config.gait.edge_clearance_m;
+        let leaned = planner.edge_clearance(leg, &(a - step), edge_x - step.x, 0.16);
+        assert!(leaned < want, "the move leans it onto the edge: {leaned}");
+        assert!(planner.free_leg_backs_off(&s, leg, &step));
+        let back = -planner.relocated_dx[leg.index()];
+        assert!(back > 0.0);
+        let target = planner.targets[leg.index()].unwrap();
+        assert!((target - (a - Vector3::new(back, 0.0, 0.0))).norm() < 1e-12);
+        // Rolled back by that, the move keeps its links clear.
+        let rolled = a - Vector3::new(back, 0.0, 0.0);
+        let clear = planner.edge_clearance(leg, &(rolled - step), edge_x - step.x, 0.16);
+        assert!(clear >= want, "{clear}");
+        // It rolls while the others hold, and once is enough.
+        let cmds = planner.hold_all_rolling(&s);
+        assert!(matches!(
+            cmds[leg.index()],
+            proto::LegCommand::TipPosition { .. }
+        ));
+        assert!(!planner.free_leg_backs_off(&s, leg, &step));
+        // A move that keeps the links clear needs none.
+        let mut planner = GaitPlanner::new(&Config::default()).unwrap();
+        planner.climbed[0] = true;
+        planner.heights[0] = 0.04;
+        assert!(!planner.free_leg_backs_off(&s, leg, &Vector3::new(0.01, 0.0, 0.0)));
+    }
+}
