@@ -5,14 +5,16 @@
 //! and the launch exits with the plant's status; without a plant it runs until SIGINT or
 //! SIGTERM, which it passes on to every service.
 //!
-//! The launch file (TOML; relative paths are relative to the file's directory):
+//! The launch file (TOML; relative paths are relative to the file's directory, but a relative
+//! `state` is in the run directory, `--run-dir`, so that the files the services write stay out
+//! of the directory the launch file is kept in):
 //!
 //! ```toml
 //! robot = "hwlv1"                 # the robot id of every service (default: the config's)
 //! config = "robot.toml"           # hwlv configuration (default: the embedded one)
 //! faults = "faults.toml"          # a fault file for every service (optional)
 //!
-//! [zenoh]                         # the default session of every service
+//! [zenoh]                         # the default session of every service (not the router's)
 //! mode = "client"                 # "peer" (default) or "client"
 //! connect = ["tcp/10.0.0.1:7447"]
 //! listen = []
@@ -29,8 +31,13 @@
 //! name = "planner"                # router, plant, sensing, leg_control, planner, logger
 //! state = "/var/lib/hwlv/planner.json"   # planner, leg control: where it saves its state
 //! args = ["--json"]               # more arguments for this service
-//! # connect, listen, mode, zenoh_config: this service's own session settings
+//! # connect, listen, mode, zenoh_config: this service's own session settings; a router takes
+//! # only its own (it listens where the services connect, and connects to other routers only
+//! # where its entry says so)
 //! ```
+//!
+//! Each service's output lines reach the launch's stderr under its name (`planner | ...`); the
+//! plant's stdout (its report) is the launch's stdout.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -51,6 +58,10 @@ pub struct LaunchArgs {
     /// A fault file for every service (replaces the launch file's `faults`).
     #[arg(long, value_name = "FILE")]
     pub faults: Option<PathBuf>,
+    /// Where relative `state` files go, created if missing. Default: `hwlv-launch-<robot>` in
+    /// the system's temporary directory.
+    #[arg(long, value_name = "DIR")]
+    pub run_dir: Option<PathBuf>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -168,11 +179,13 @@ fn display(p: &Path) -> String {
     p.display().to_string()
 }
 
-/// The arguments of each service of `file` (found in `base`), first start and restart.
+/// The arguments of each service of `file` (found in `base`; relative state files in
+/// `run_dir`), first start and restart.
 fn plan(
     cli: &Cli,
     file: &LaunchFile,
     base: &Path,
+    run_dir: &Path,
     faults: Option<PathBuf>,
 ) -> Result<Vec<Supervised>, CliError> {
     if file.service.is_empty() {
@@ -255,10 +268,18 @@ fn plan(
                     }
                     args.extend(["--mode".into(), m.clone()]);
                 }
-                for e in s.connect.as_ref().unwrap_or(&file.zenoh.connect) {
+                // The file's [zenoh] endpoints are the services' sessions: the router listens
+                // where they connect, and is not told to connect to itself.
+                let none = Vec::new();
+                let (connect, listen) = if router {
+                    (&none, &none)
+                } else {
+                    (&file.zenoh.connect, &file.zenoh.listen)
+                };
+                for e in s.connect.as_ref().unwrap_or(connect) {
                     args.extend(["--connect".into(), e.clone()]);
                 }
-                for e in s.listen.as_ref().unwrap_or(&file.zenoh.listen) {
+                for e in s.listen.as_ref().unwrap_or(listen) {
                     args.extend(["--listen".into(), e.clone()]);
                 }
             }
@@ -270,7 +291,7 @@ fn plan(
             args.extend(["--faults".into(), display(f)]);
         }
         if let Some(p) = &s.state {
-            args.extend(["--state".into(), display(&resolve(base, p))]);
+            args.extend(["--state".into(), display(&resolve(run_dir, p))]);
         }
         args.extend(s.args.iter().cloned());
         let mut again = args.clone();
@@ -317,8 +338,8 @@ impl Supervised {
         } else {
             &self.again
         };
-        // The plant's report is the launch's output; what the others print goes to stderr,
-        // line by line under their names.
+        // The plant's report is the launch's output; everything else every service prints
+        // goes to stderr, line by line under its name.
         let plant = self.name == "plant";
         let mut child = Command::new(exe)
             .args(args)
@@ -329,19 +350,14 @@ impl Supervised {
             } else {
                 std::process::Stdio::piped()
             })
+            .stderr(std::process::Stdio::piped())
             .spawn()
             .with_context(|| format!("starting {}", self.name))?;
         if let Some(stdout) = child.stdout.take() {
-            let name = self.name.clone();
-            std::thread::spawn(move || {
-                use std::io::BufRead;
-                for line in std::io::BufReader::new(stdout)
-                    .lines()
-                    .map_while(Result::ok)
-                {
-                    eprintln!("{name} | {line}");
-                }
-            });
+            prefix_lines(self.name.clone(), stdout);
+        }
+        if let Some(stderr) = child.stderr.take() {
+            prefix_lines(self.name.clone(), stderr);
         }
         eprintln!(
             "launch: {} started (pid {}){}",
@@ -357,6 +373,16 @@ impl Supervised {
         self.started = Instant::now();
         Ok(())
     }
+}
+
+/// Copies each line `from` prints to stderr as `name | line` (a thread, until it closes).
+fn prefix_lines(name: String, from: impl std::io::Read + Send + 'static) {
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in std::io::BufReader::new(from).lines().map_while(Result::ok) {
+            eprintln!("{name} | {line}");
+        }
+    });
 }
 
 /// Sets `flag` on SIGINT or SIGTERM (a thread with its own small runtime).
@@ -419,7 +445,17 @@ pub fn run(cli: &Cli, args: &LaunchArgs, _out: &mut dyn Write) -> Result<(), Cli
         .filter(|p| !p.as_os_str().is_empty())
         .unwrap_or(Path::new("."))
         .to_path_buf();
-    let mut services = plan(cli, &file, &base, args.faults.clone())?;
+    let run_dir = args.run_dir.clone().unwrap_or_else(|| {
+        let robot = file.robot.as_deref().unwrap_or("hwlv");
+        std::env::temp_dir().join(format!("hwlv-launch-{robot}"))
+    });
+    let mut services = plan(cli, &file, &base, &run_dir, args.faults.clone())?;
+    if file.service.iter().any(|s| s.state.is_some()) {
+        std::fs::create_dir_all(&run_dir)
+            .with_context(|| format!("creating the run directory {}", run_dir.display()))
+            .map_err(bad_input)?;
+        eprintln!("launch: state files in {}", run_dir.display());
+    }
     let restart = file.restart;
     let exe = std::env::current_exe().context("finding the hwlv binary")?;
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -509,5 +545,69 @@ pub fn run(cli: &Cli, args: &LaunchArgs, _out: &mut dyn Write) -> Result<(), Cli
             return Ok(());
         }
         std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    fn planned(text: &str) -> Vec<Supervised> {
+        let cli = Cli::parse_from(["hwlv", "launch", "x.toml"]);
+        let file: LaunchFile = toml::from_str(text).unwrap();
+        plan(
+            &cli,
+            &file,
+            Path::new("deploy"),
+            Path::new("/run/hwlv"),
+            None,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn the_router_is_not_told_to_connect_to_itself_and_state_goes_to_the_run_directory() {
+        let services = planned(
+            r#"
+[zenoh]
+mode = "client"
+connect = ["tcp/127.0.0.1:7447"]
+
+[[service]]
+name = "router"
+listen = ["tcp/127.0.0.1:7447"]
+
+[[service]]
+name = "planner"
+state = "planner.json"
+
+[[service]]
+name = "leg_control"
+state = "/var/lib/hwlv/leg_control.json"
+"#,
+        );
+        let router = &services[0].first;
+        assert_eq!(
+            router.join(" "),
+            "router --listen tcp/127.0.0.1:7447",
+            "{router:?}"
+        );
+        let planner = services[1].first.join(" ");
+        assert!(
+            planner.contains("--connect tcp/127.0.0.1:7447"),
+            "{planner}"
+        );
+        assert!(
+            planner.contains("--state /run/hwlv/planner.json"),
+            "{planner}"
+        );
+        assert!(services[1].again.join(" ").ends_with("--resume"));
+        let leg_control = services[2].first.join(" ");
+        assert!(
+            leg_control.contains("--state /var/lib/hwlv/leg_control.json"),
+            "{leg_control}"
+        );
     }
 }

@@ -364,8 +364,7 @@ mod tests {
     use crate::testing::standing;
 
     #[test]
-    fn a_free_leg_at_the_face_rolls_back_before_a_chassis_move_that_would_lean_it_onto_the_edge()
-    {
+    fn a_free_leg_at_the_face_rolls_back_before_a_chassis_move_that_would_lean_it_onto_the_edge() {
         let mut planner = GaitPlanner::new(&Config::default()).unwrap();
         let mut s = standing(&planner.model);
         let leg = LegId::Leg4;
