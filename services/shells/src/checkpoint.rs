@@ -24,7 +24,9 @@ use hwlv_cores::planner::GaitPlanner;
 pub struct SavedState {
     pub path: PathBuf,
     /// Start from the state saved there (a restart mid-run); otherwise start afresh and
-    /// overwrite it. A missing file starts afresh too (the planner died before its first save).
+    /// overwrite it. A service saves its state once before it serves ([`Checkpoint::start`]),
+    /// so a missing file on resume means the state is lost: the service refuses to start
+    /// rather than begin the climb over.
     pub resume: bool,
 }
 
@@ -34,6 +36,8 @@ pub const SAVE_EVERY_S: f64 = 0.02;
 /// Where a service saves its state, and when it last did; `K` is its motion key.
 #[derive(Debug)]
 pub struct Checkpoint<K = MotionKey> {
+    /// The service, for its messages.
+    service: &'static str,
     path: PathBuf,
     tmp: PathBuf,
     last: Option<(K, f64)>,
@@ -42,17 +46,32 @@ pub struct Checkpoint<K = MotionKey> {
 }
 
 impl<K: PartialEq> Checkpoint<K> {
-    /// Saves to `path` (its directory must exist).
-    pub fn new(path: &Path) -> Checkpoint<K> {
+    /// `service` saves to `path` (its directory must exist).
+    pub fn new(service: &'static str, path: &Path) -> Checkpoint<K> {
         let mut tmp = path.as_os_str().to_owned();
         tmp.push(".tmp");
         Checkpoint {
+            service,
             path: path.to_path_buf(),
             tmp: PathBuf::from(tmp),
             last: None,
             saves: 0,
             error_reported: false,
         }
+    }
+
+    /// The first save, before the service serves: a state that cannot be saved is an error
+    /// that names the file (a restart would start the climb over), not a line on stderr later.
+    pub fn start(&mut self, snapshot: &str) -> anyhow::Result<()> {
+        self.save(snapshot).with_context(|| {
+            format!(
+                "the {} cannot save its state to {} (a restart would start the climb over)",
+                self.service,
+                self.path.display()
+            )
+        })?;
+        self.saves += 1;
+        Ok(())
     }
 
     /// After a step at sim time `t`: saves `snapshot()` when the motion `key` changed or the last
@@ -73,7 +92,16 @@ impl<K: PartialEq> Checkpoint<K> {
             }
             Err(e) if !self.error_reported => {
                 self.error_reported = true;
-                eprintln!("saving the service's state failed (reported once): {e:#}");
+                let since = self
+                    .last
+                    .as_ref()
+                    .map_or("its start".to_string(), |(_, at)| format!("{at:.3} s"));
+                eprintln!(
+                    "{}: saving its state to {} failed at {t:.3} s (reported once; a restart \
+                     resumes from the state of {since}): {e:#}",
+                    self.service,
+                    self.path.display()
+                );
             }
             Err(_) => {}
         }
@@ -125,7 +153,7 @@ mod tests {
         let path = dir.join("planner.json");
         let config = Config::default();
         let planner = GaitPlanner::new(&config).unwrap();
-        let mut c = Checkpoint::new(&path);
+        let mut c = Checkpoint::new("planner", &path);
         for _ in 0..2 {
             c.after_step(planner.motion_key(), planner.last_sim_s(), || {
                 planner.snapshot()
@@ -147,6 +175,13 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("absent.json"), "{e}");
+        // A state that cannot be written is refused before the service serves.
+        let mut c: Checkpoint = Checkpoint::new("planner", &dir.join("no-such-dir/planner.json"));
+        let e = format!("{:#}", c.start(&planner.snapshot()).unwrap_err());
+        assert!(
+            e.contains("the planner cannot save its state") && e.contains("no-such-dir"),
+            "{e}"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -66,10 +66,13 @@ pub async fn start_planner(
     saved: Option<&SavedState>,
 ) -> anyhow::Result<tokio::task::JoinHandle<ServiceCounts>> {
     let mut core = match saved {
-        Some(SavedState { path, resume: true }) if path.exists() => load_planner(path, config)?,
+        Some(SavedState { path, resume: true }) => load_planner(path, config)?,
         _ => GaitPlanner::new(config)?,
     };
-    let mut checkpoint = saved.map(|s| Checkpoint::new(&s.path));
+    let mut checkpoint = saved.map(|s| Checkpoint::new("planner", &s.path));
+    if let Some(c) = &mut checkpoint {
+        c.start(&core.snapshot())?;
+    }
     let mut last: Option<(proto::Phase, Option<hwlv_model::LegId>, u8)> = None;
     // Sensing and leg control gone: the planner holds (it hears of them by their tokens).
     let (alive_sub, alive) = watch_alive(session, robot).await?;
@@ -218,14 +221,18 @@ pub async fn start_leg_control(
 ) -> anyhow::Result<tokio::task::JoinHandle<ServiceCounts>> {
     let out = publisher(session, robot, proto::Stream::JointTargets, faults).await?;
     let core = match saved {
-        Some(SavedState { path, resume: true }) if path.exists() => load_leg_control(path, config)?,
+        Some(SavedState { path, resume: true }) => load_leg_control(path, config)?,
         _ => LegControl::new(config),
     };
+    let mut checkpoint = saved.map(|s| Checkpoint::new("leg control", &s.path));
+    if let Some(c) = &mut checkpoint {
+        c.start(&core.snapshot())?;
+    }
     // The planner gone: leg control holds the posture on its own.
     let (alive_sub, mut alive) = watch_alive(session, robot).await?;
     let shell = LegControlShell {
         core,
-        checkpoint: saved.map(|s| Checkpoint::new(&s.path)),
+        checkpoint,
         inbox: Inbox::new("leg_control", robot),
         pairing: CommandPairing::with_stale(config.control.command_stale_s),
         barriers: BarrierJoin::default(),

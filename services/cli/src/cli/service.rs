@@ -85,11 +85,13 @@ pub struct ServiceArgs {
     #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = hwlv_viewer::DEFAULT_VIEWER_URL)]
     pub viewer: Option<String>,
     /// Planner and leg control: save the service's state to this file as it goes (replaced
-    /// atomically), so that a restart can resume the climb (`--resume`).
+    /// atomically), so that a restart can resume the climb (`--resume`). A file that cannot be
+    /// written is an error at start.
     #[arg(long, value_name = "FILE")]
     pub state: Option<PathBuf>,
     /// Planner and leg control: start from the state saved in `--state` (after a crash mid-run;
-    /// `hwlv launch` passes it when it restarts the service).
+    /// `hwlv launch` passes it when it restarts the service). No saved state there is an error:
+    /// the service does not start the climb over.
     #[arg(long, requires = "state")]
     pub resume: bool,
 }
