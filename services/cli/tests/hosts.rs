@@ -110,6 +110,9 @@ fn launch_in(host: &str, file: &std::path::Path) -> Guard {
         Command::new("ip")
             .args(["netns", "exec", host, env!("CARGO_BIN_EXE_hwlv"), "launch"])
             .arg(file)
+            // The state files beside the launch files, in the test's own directory.
+            .arg("--run-dir")
+            .arg(file.parent().unwrap())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()

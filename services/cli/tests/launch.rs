@@ -72,6 +72,8 @@ fn services_killed_mid_climb_are_restarted_and_the_climb_succeeds() {
         Command::new(env!("CARGO_BIN_EXE_hwlv"))
             .arg("launch")
             .arg(&file)
+            .arg("--run-dir")
+            .arg(&dir)
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
