@@ -190,55 +190,6 @@ fn tripod_share_gradients(points: &[Point2<f64>; 3]) -> Result<[Vector2<f64>; 3]
     Ok(g)
 }
 
-/// The warp of four contacts at `points`: the one way their normal loads can change with the
-/// weight and its moments about x and y unchanged (eq. 8-9 hold for any multiple of it), as a
-/// unit vector in the points' order. Four wheels under a rigid chassis carry a weight over a
-/// given CoG in a one-parameter family of ways: how much warp they carry depends on the legs'
-/// lengths, not on the CoG, and a leg that moves along it changes no load but that one. Over
-/// a rectangle it is (1, −1, −1, 1)/2 for the corners (+x, −y), (+x, +y), (−x, −y), (−x, +y).
-pub fn warp_mode(points: &[Point2<f64>; 4]) -> Result<[f64; 4], StabilityError> {
-    if points
-        .iter()
-        .any(|p| !p.coords.iter().all(|c| c.is_finite()))
-    {
-        return Err(StabilityError::NotFinite);
-    }
-    // The null space of the 3×4 statics (rows 1, x, y): by cofactors, entry i is ±twice the
-    // signed area of the triangle of the other three points.
-    let twice_area = |a: Point2<f64>, b: Point2<f64>, c: Point2<f64>| (b - a).perp(&(c - a));
-    let others = |i: usize| {
-        let mut o = (0..4).filter(move |j| *j != i).map(|j| points[j]);
-        (o.next(), o.next(), o.next())
-    };
-    let n: [f64; 4] = std::array::from_fn(|i| {
-        let (Some(a), Some(b), Some(c)) = others(i) else {
-            unreachable!("three others of four")
-        };
-        let sign = if i % 2 == 0 { 1.0 } else { -1.0 };
-        sign * twice_area(a, b, c)
-    });
-    let norm = n.iter().map(|v| v * v).sum::<f64>().sqrt();
-    let scale = points
-        .iter()
-        .flat_map(|p| points.iter().map(move |q| (p - q).norm()))
-        .fold(0.0, f64::max);
-    if norm <= 1e-12 * scale * scale || scale == 0.0 {
-        return Err(StabilityError::Degenerate(4));
-    }
-    Ok(n.map(|v| v / norm))
-}
-
-/// How much warp ([`warp_mode`]) four normal loads `loads_n` at `points` carry, N: the part of
-/// each load no CoG accounts for is this times the mode's entry. Zero for the least-squares
-/// loads of a weight over any CoG.
-pub fn warp_load(points: &[Point2<f64>; 4], loads_n: &[f64; 4]) -> Result<f64, StabilityError> {
-    if !loads_n.iter().all(|f| f.is_finite()) {
-        return Err(StabilityError::NotFinite);
-    }
-    let n = warp_mode(points)?;
-    Ok(n.iter().zip(loads_n).map(|(a, f)| a * f).sum())
-}
-
 /// Where along `axis` (0: x, 1: y) a tripod's CoG, its other coordinate held at `cog`'s, puts
 /// the three loads nearest equal shares: the coordinate that makes the largest deviation from a
 /// third, `max_i |share_i - 1/3|`, least (the nearest to `cog` among equals). Where the other

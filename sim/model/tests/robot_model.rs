@@ -3,9 +3,7 @@
 #![allow(clippy::unwrap_used)]
 
 use hwlv_model::kinematics::{world_from_platform, IkError, JointAngles};
-use hwlv_model::stability::{
-    centre_of_pressure, most_even_along, tripod_shares, warp_load, warp_mode, SupportPolygon,
-};
+use hwlv_model::stability::{centre_of_pressure, most_even_along, tripod_shares, SupportPolygon};
 use hwlv_model::{Config, LegId, RobotModel, SpringDeflection};
 use nalgebra::{Point2, Point3, Vector3};
 use proptest::prelude::*;
@@ -503,81 +501,4 @@ fn abduction_is_the_inverse_kinematics_angle_whatever_the_limits() {
             None
         );
     }
-}
-
-#[test]
-fn the_warp_of_a_rectangle_loads_one_diagonal_against_the_other() {
-    let pts = [
-        Point2::new(0.2, -0.15),
-        Point2::new(0.2, 0.15),
-        Point2::new(-0.2, -0.15),
-        Point2::new(-0.2, 0.15),
-    ];
-    let n = warp_mode(&pts).unwrap();
-    let sign = n[0].signum();
-    for (v, want) in n.iter().zip([0.5, -0.5, -0.5, 0.5]) {
-        assert!(close(sign * v, want, 1e-12), "{n:?}");
-    }
-    // A CoG off the centre moves load to the legs near it, with no warp.
-    assert!(close(
-        warp_load(&pts, &[20.0, 10.0, 10.0, 0.0]).unwrap(),
-        0.0,
-        1e-12
-    ));
-    assert!(close(
-        warp_load(&pts, &[12.0, 8.0, 8.0, 12.0]).unwrap().abs(),
-        4.0,
-        1e-12
-    ));
-}
-
-proptest! {
-    /// Over any four contacts that span the ground, the warp changes neither the sum of the loads
-    /// nor their moments, and the least-squares loads over any CoG carry none of it.
-    #[test]
-    fn the_warp_changes_no_load_sum_or_moment(
-        xy in proptest::collection::vec(-0.4..0.4f64, 8),
-        cog in (-0.2..0.2f64, -0.2..0.2f64),
-    ) {
-        let pts: [Point2<f64>; 4] = std::array::from_fn(|i| Point2::new(xy[2 * i], xy[2 * i + 1]));
-        let area = SupportPolygon::from_contacts(&pts).map(|p| p.vertices().len()).unwrap_or(0);
-        prop_assume!(area >= 3);
-        let Ok(n) = warp_mode(&pts) else {
-            return Ok(());
-        };
-        let sum: f64 = n.iter().sum();
-        let mx: f64 = n.iter().zip(&pts).map(|(a, p)| a * p.x).sum();
-        let my: f64 = n.iter().zip(&pts).map(|(a, p)| a * p.y).sum();
-        prop_assert!(sum.abs() < 1e-9 && mx.abs() < 1e-9 && my.abs() < 1e-9, "{n:?}");
-        prop_assert!((n.iter().map(|v| v * v).sum::<f64>() - 1.0).abs() < 1e-9);
-        // The least-squares loads of 50 N over the CoG: f = Aᵀ (A Aᵀ)⁻¹ b.
-        let a = nalgebra::Matrix3x4::from_fn(|r, c| match r {
-            0 => 1.0,
-            1 => pts[c].x,
-            _ => pts[c].y,
-        });
-        let b = nalgebra::Vector3::new(50.0, 50.0 * cog.0, 50.0 * cog.1);
-        if let Some(inv) = (a * a.transpose()).try_inverse() {
-            let f = a.transpose() * inv * b;
-            let loads = [f[0], f[1], f[2], f[3]];
-            prop_assert!(warp_load(&pts, &loads).unwrap().abs() < 1e-6);
-            let warped: [f64; 4] = std::array::from_fn(|i| loads[i] + 3.0 * n[i]);
-            prop_assert!((warp_load(&pts, &warped).unwrap() - 3.0).abs() < 1e-6);
-        }
-    }
-}
-
-#[test]
-fn four_contacts_on_one_line_have_no_warp() {
-    let line: [Point2<f64>; 4] = std::array::from_fn(|i| Point2::new(0.1 * i as f64, 0.0));
-    assert!(warp_mode(&line).is_err());
-    let mut pts = [
-        Point2::new(0.2, -0.15),
-        Point2::new(0.2, 0.15),
-        Point2::new(-0.2, -0.15),
-        Point2::new(-0.2, 0.15),
-    ];
-    assert!(warp_load(&pts, &[1.0, f64::NAN, 0.0, 0.0]).is_err());
-    pts[0].x = f64::INFINITY;
-    assert!(warp_mode(&pts).is_err());
 }

@@ -137,7 +137,7 @@ impl GaitPlanner {
                         longest = longest.max(dx.abs());
                     }
                     self.until = self.now + self.motion_time(longest, g.relocate_speed_m_s);
-                    return self.hold_all_rolling(s);
+                    return self.hold_all_rolling();
                 }
                 self.shift_commands(-1.0, true)
             }
@@ -151,7 +151,7 @@ impl GaitPlanner {
                     self.recentre(s);
                     return self.hold_all();
                 }
-                self.hold_all_rolling(s)
+                self.hold_all_rolling()
             }
         }
     }

@@ -19,7 +19,7 @@
 use nalgebra::{Point2, Point3, Vector2, Vector3};
 
 use hwlv_model::kinematics::{world_from_platform, JointAngles};
-use hwlv_model::stability::{most_even_along, warp_load, warp_mode};
+use hwlv_model::stability::most_even_along;
 use hwlv_model::{Config, LegId, RobotModel, SupportPolygon};
 use hwlv_protocol as proto;
 use hwlv_protocol::Phase;
@@ -578,7 +578,7 @@ impl GaitPlanner {
                         return self.hold_all();
                     }
                 }
-                self.hold_all_rolling(s)
+                self.hold_all_rolling()
             }
             Phase::ConfirmUnloaded => self.confirm_unloaded(s),
             Phase::ShiftingChassis => self.shifting(s),

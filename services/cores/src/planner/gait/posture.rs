@@ -273,7 +273,7 @@ impl GaitPlanner {
         let g = self.config.gait.clone();
         if self.state == Posture::Rolling.into() {
             if self.now < self.until {
-                return self.hold_all_rolling(s);
+                return self.hold_all_rolling();
             }
             self.relocated_dx = [0.0; 4];
             self.targets = [None; 4];
@@ -311,20 +311,18 @@ impl GaitPlanner {
         std::array::from_fn(|_| proto::LegCommand::Brake)
     }
 
-    /// One step of levelling the four loads (`self.until` bounds it, `self.released_s` counts
-    /// the time within the tolerance): the tips' commands, or `None` once the warp each leg
-    /// carries has stayed within `gait.level_tolerance` of the mean load for `gait.settle_s` or
-    /// the time is up. Tip heights move only the warp ([`GaitPlanner::warp`]); the rest of an
-    /// uneven load is where the CoG stands, and only a chassis shift moves that.
+    /// One step of evening out the four loads (`self.until` bounds it, `self.released_s`
+    /// counts the time within the tolerance): the tips' commands, or `None` once every load
+    /// has stayed within `gait.level_tolerance` of the mean for `gait.settle_s` or the time is
+    /// up.
     pub(super) fn level_loads(
         &mut self,
         s: &proto::SensingState,
     ) -> Option<[proto::LegCommand; 4]> {
         let g = &self.config.gait;
-        let (mode, warp) = self.warp(s)?;
-        let loads: [f64; 4] = std::array::from_fn(|i| self.support_load_n(s, LegId::ALL[i]));
+        let loads: [f64; 4] = std::array::from_fn(|i| self.load_n(s, LegId::ALL[i]));
         let mean = loads.iter().sum::<f64>() / 4.0;
-        let worst = mode.iter().map(|n| (n * warp).abs()).fold(0.0, f64::max);
+        let worst = loads.iter().map(|f| (f - mean).abs()).fold(0.0, f64::max);
         let dt = self.dt_s;
         self.released_s = if worst <= g.level_tolerance * mean {
             self.released_s + dt
@@ -334,60 +332,14 @@ impl GaitPlanner {
         if self.released_s >= g.settle_s || self.now >= self.until {
             return None;
         }
-        let vz = self.unwarp_velocity(s, &[true; 4])?;
-        Some(vz.map(|vz| proto::LegCommand::TipVelocity {
-            velocity_world_m_s: [0.0, 0.0, vz],
-        }))
-    }
-
-    /// A leg's share of the load as the robot senses it, N: the whole contact force's vertical
-    /// component where sensing resolves it, else the spring's reading with the hanging weight
-    /// added back.
-    pub(super) fn support_load_n(&self, s: &proto::SensingState, leg: LegId) -> f64 {
-        s.legs[leg.index()]
-            .contact_force_world_n
-            .map_or_else(|| self.load_n(s, leg), |f| f[2])
-    }
-
-    /// The warp of the four-wheel stance: the mode over the ankles in the ground plane and how
-    /// much of it the sensed loads carry, N ([`hwlv_model::stability::warp_mode`]). `None`
-    /// where the ankles lie on one line.
-    pub(super) fn warp(&self, s: &proto::SensingState) -> Option<([f64; 4], f64)> {
-        let points = LegId::ALL.map(|l| guard::ankle_ground(s, l));
-        let loads = LegId::ALL.map(|l| self.support_load_n(s, l));
-        let mode = warp_mode(&points).ok()?;
-        let warp = warp_load(&points, &loads).ok()?;
-        Some((mode, warp))
-    }
-
-    /// The tip velocities, m/s up in {W}, that take the warp out of a four-wheel stance by the
-    /// legs that `may_move` (the others hold): along the mode, so that no load moves but the
-    /// warp and the chassis keeps its height and tilt where all four move, at
-    /// `gait.level_gain_m_s_per_n` per newton of warp and at most `gait.level_speed_m_s`. A leg
-    /// that carries more than its share of the warp draws up, one that carries less pushes
-    /// down. `None` where the ankles lie on one line or no leg that may move can change it.
-    pub(super) fn unwarp_velocity(
-        &self,
-        s: &proto::SensingState,
-        may_move: &[bool; 4],
-    ) -> Option<[f64; 4]> {
-        let g = &self.config.gait;
-        let (mode, warp) = self.warp(s)?;
-        // Where only some legs move, each moves more: the warp they undo per metre is the sum
-        // of their entries squared.
-        let weight: f64 = (0..4)
-            .filter(|i| may_move[*i])
-            .map(|i| mode[i] * mode[i])
-            .sum();
-        if weight < 1e-6 {
-            return None;
-        }
+        // A leg carrying more than its share draws its tip up, one carrying less pushes down;
+        // the sum of the motions is zero, so the height stays.
         Some(std::array::from_fn(|i| {
-            if !may_move[i] {
-                return 0.0;
+            let vz = (g.level_gain_m_s_per_n * (loads[i] - mean))
+                .clamp(-g.level_speed_m_s, g.level_speed_m_s);
+            proto::LegCommand::TipVelocity {
+                velocity_world_m_s: [0.0, 0.0, vz],
             }
-            (g.level_gain_m_s_per_n * mode[i] * warp / weight)
-                .clamp(-g.level_speed_m_s, g.level_speed_m_s)
         }))
     }
 }
@@ -406,65 +358,26 @@ mod tests {
     }
 
     #[test]
-    fn levelling_takes_out_the_warp_and_leaves_what_the_cog_puts_on_the_legs() {
+    fn levelling_draws_the_loaded_leg_up_and_pushes_the_light_one_down_at_one_height() {
         let mut planner = GaitPlanner::new(&Config::default()).unwrap();
+        let mut s = standing(&planner.model);
+        s.legs[0].force_world_n[2] += 10.0;
+        s.legs[3].force_world_n[2] -= 10.0;
         planner.dt_s = 0.001;
         planner.until = 10.0;
-        // Legs 1 and 4 (one diagonal) carry 5 N more, legs 2 and 3 5 N less: warp. The
-        // loaded diagonal draws up, the other pushes down, and the chassis keeps its height.
-        let mut s = standing(&planner.model);
-        for (i, d) in [5.0, -5.0, -5.0, 5.0].into_iter().enumerate() {
-            s.legs[i].force_world_n[2] += d;
-        }
-        let v: Vec<f64> = planner.level_loads(&s).unwrap().iter().map(vz).collect();
-        assert!(
-            v[0] > 0.0 && v[3] > 0.0 && v[1] < 0.0 && v[2] < 0.0,
-            "{v:?}"
-        );
+        let cmds = planner.level_loads(&s).unwrap();
+        let v: Vec<f64> = cmds.iter().map(vz).collect();
+        assert!(v[0] > 0.0 && v[3] < 0.0, "{v:?}");
+        assert!(v[1].abs() < 1e-12 && v[2].abs() < 1e-12, "{v:?}");
         assert!(
             v.iter().sum::<f64>().abs() < 1e-12,
             "the chassis height stays: {v:?}"
         );
-        // Legs 1 and 4 carry 10 N more and less: the CoG stands nearer leg 1. No height
-        // of the tips changes that: nothing moves, and the loads count as levelled.
-        let mut s = standing(&planner.model);
-        s.legs[0].force_world_n[2] += 10.0;
-        s.legs[3].force_world_n[2] -= 10.0;
-        let v: Vec<f64> = planner.level_loads(&s).unwrap().iter().map(vz).collect();
-        assert!(v.iter().all(|v| v.abs() < 1e-12), "{v:?}");
-        let ticks = (planner.config.gait.settle_s / planner.dt_s).ceil() as usize + 1;
+        // Even loads, held for gait.settle_s: levelled.
+        let s = standing(&planner.model);
+        let dt = planner.dt_s;
+        let ticks = (planner.config.gait.settle_s / dt).ceil() as usize + 1;
         let done = (0..ticks).any(|_| planner.level_loads(&s).is_none());
         assert!(done);
-    }
-
-    #[test]
-    fn a_leg_rolling_on_four_wheels_follows_the_warp_and_the_others_hold() {
-        let mut planner = GaitPlanner::new(&Config::default()).unwrap();
-        planner.dt_s = 0.001;
-        let mut s = standing(&planner.model);
-        // Leg 1 rolls 5 cm forward; leg 2, across the diagonal from leg 3, has lost 8 N to
-        // the warp, and so has leg 3, to legs 1 and 4.
-        for (i, d) in [8.0, -8.0, -8.0, 8.0].into_iter().enumerate() {
-            s.legs[i].force_world_n[2] += d;
-        }
-        let a = Point3::from(s.legs[0].ankle_platform_m);
-        planner.relocated_dx[0] = 0.05;
-        planner.targets[0] = Some(a + Vector3::new(0.05, 0.0, 0.0));
-        let cmds = planner.hold_all_rolling(&s);
-        let proto::LegCommand::TipPosition {
-            target_platform_m, ..
-        } = cmds[0]
-        else {
-            panic!("{cmds:?}")
-        };
-        assert!(target_platform_m[0] > a.x + 0.04);
-        // It carries more than its share of the warp: its tip draws up.
-        assert!(target_platform_m[2] > a.z, "{target_platform_m:?} from {a}");
-        assert!(cmds[1..].iter().all(|c| *c == proto::LegCommand::Brake));
-        // Without warp it rolls at its height.
-        let s = standing(&planner.model);
-        let z = planner.targets[0].unwrap().z;
-        planner.hold_all_rolling(&s);
-        assert!((planner.targets[0].unwrap().z - z).abs() < 1e-12);
     }
 }

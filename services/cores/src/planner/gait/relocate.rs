@@ -193,23 +193,12 @@ impl GaitPlanner {
         (self.model.centre_of_gravity(&moved).0 - self.model.centre_of_gravity(angles).0).xy()
     }
 
-    /// Support legs rolling to their relocated x on four wheels, others holding. A leg that
-    /// rolls changes its length under load a little (its pose, its spring's direction), and
-    /// with it the stance's warp: the rolling legs' heights follow the warp back to zero
-    /// ([`GaitPlanner::unwarp_velocity`]), or a wheel across the diagonal would unload.
-    pub(super) fn hold_all_rolling(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
-        let rolling: [bool; 4] =
-            std::array::from_fn(|i| self.targets[i].is_some() && self.relocated_dx[i].abs() > 1e-6);
-        if let Some(vz) = self.unwarp_velocity(s, &rolling) {
-            let dt = self.dt_s;
-            for (target, vz) in self.targets.iter_mut().zip(vz) {
-                if let Some(t) = target {
-                    t.z += vz * dt;
-                }
-            }
-        }
+    /// Support legs rolling to their relocated x, others holding.
+    pub(super) fn hold_all_rolling(&self) -> [proto::LegCommand; 4] {
         std::array::from_fn(|i| match self.targets[i] {
-            Some(t) if rolling[i] => Self::tip_to(t, self.config.gait.relocate_speed_m_s),
+            Some(t) if self.relocated_dx[i].abs() > 1e-6 => {
+                Self::tip_to(t, self.config.gait.relocate_speed_m_s)
+            }
             _ => proto::LegCommand::Brake,
         })
     }
@@ -244,15 +233,11 @@ impl GaitPlanner {
             .unwrap_or(f64::NEG_INFINITY);
         if mos < self.config.planner.min_mos_m + self.config.planner.mos_estimate_error_m {
             if self.pre_shifts < 2 {
+                self.pre_shifts += 1;
                 // In the ground plane only: a rise waits for the lift (on four wheels it
                 // would stretch the free leg at the face, its shank towards the edge).
                 let mut step = 0.5 * (self.total_shift() - self.pre_shift_total);
                 step.z = 0.0;
-                if self.free_leg_backs_off(s, leg, &step) {
-                    return;
-                }
-                self.relocated_dx[leg.index()] = 0.0;
-                self.pre_shifts += 1;
                 self.pre_shift_total += step;
                 self.pre_shift_step = step;
                 self.pre_shift_until = Some(
@@ -271,7 +256,6 @@ impl GaitPlanner {
         }
         // Support legs hold where leg control has them (braked); only the free leg moves.
         self.targets = [None; 4];
-        self.relocated_dx[leg.index()] = 0.0;
         let g = &self.config.gait;
         self.ground_z = Self::ankle(s, leg).z;
         self.ground_rel_z = Self::over_support(s, leg).z;
@@ -284,39 +268,6 @@ impl GaitPlanner {
             Phase::ConfirmUnloaded,
             format!("lift {leg} clear; CoG MoS {mos:.3} m"),
         );
-    }
-
-    /// Before a chassis move `step` on four wheels with the free leg's wheel at the face: where
-    /// that would lean the leg's links within `gait.edge_clearance_m` of the step's edge (at the
-    /// height the climbed legs measured), the free leg first rolls back on the ground by what
-    /// keeps them clear (with the support legs' relocation, [`GaitPlanner::hold_all_rolling`]);
-    /// true while it does. Before any leg has climbed the height is unknown, and the leg stays.
-    pub(super) fn free_leg_backs_off(
-        &mut self,
-        s: &proto::SensingState,
-        leg: LegId,
-        step: &Vector3<f64>,
-    ) -> bool {
-        let h = self.mean_climbed_height();
-        if h <= 0.0 || self.relocated_dx[leg.index()] != 0.0 {
-            return false;
-        }
-        let a = Self::ankle(s, leg);
-        let edge_x = a.x + self.model.wheel_radius_m;
-        let back = self.edge_back_off(leg, &(a - step), edge_x - step.x, h);
-        if back <= 0.0 {
-            return false;
-        }
-        self.relocated_dx[leg.index()] = -back;
-        self.targets[leg.index()] = Some(a - Vector3::new(back, 0.0, 0.0));
-        self.until = self.now + self.motion_time(back, self.config.gait.relocate_speed_m_s);
-        // The rolling stores traction in the legs again: relaxed again before the move.
-        self.relax_t0 = None;
-        self.relaxed_at = None;
-        self.push_event(format!(
-            "{leg} rolls back {back:.3} m first: the chassis move would lean it onto the edge"
-        ));
-        true
     }
 
     pub(super) fn confirm_unloaded(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
@@ -354,55 +305,5 @@ impl GaitPlanner {
             format!("{leg} unloaded: F_z = {fz:.2} N"),
         );
         cmds
-    }
-}
-
-#[cfg(test)]
-#[allow(clippy::unwrap_used)]
-mod tests {
-    use super::*;
-    use crate::testing::standing;
-
-    #[test]
-    fn a_free_leg_at_the_face_rolls_back_before_a_chassis_move_that_would_lean_it_onto_the_edge() {
-        let mut planner = GaitPlanner::new(&Config::default()).unwrap();
-        let mut s = standing(&planner.model);
-        let leg = LegId::Leg4;
-        // The chassis raised for the last leg: the rear leg at the face stands stretched.
-        s.legs[leg.index()].ankle_platform_m[2] = -0.27;
-        let step = Vector3::new(0.06, 0.0, 0.0);
-        // Before any leg has climbed the step's height is unknown: the leg stays.
-        assert!(!planner.free_leg_backs_off(&s, leg, &step));
-        // Three legs climbed a 0.16 m step; leg 4's wheel stands at the face.
-        for l in [LegId::Leg1, LegId::Leg2, LegId::Leg3] {
-            planner.climbed[l.index()] = true;
-            planner.heights[l.index()] = 0.16;
-        }
-        let a = Point3::from(s.legs[leg.index()].ankle_platform_m);
-        let edge_x = a.x + planner.model.wheel_radius_m;
-        let want = planner.config.gait.edge_clearance_m;
-        let leaned = planner.edge_clearance(leg, &(a - step), edge_x - step.x, 0.16);
-        assert!(leaned < want, "the move leans it onto the edge: {leaned}");
-        assert!(planner.free_leg_backs_off(&s, leg, &step));
-        let back = -planner.relocated_dx[leg.index()];
-        assert!(back > 0.0);
-        let target = planner.targets[leg.index()].unwrap();
-        assert!((target - (a - Vector3::new(back, 0.0, 0.0))).norm() < 1e-12);
-        // Rolled back by that, the move keeps its links clear.
-        let rolled = a - Vector3::new(back, 0.0, 0.0);
-        let clear = planner.edge_clearance(leg, &(rolled - step), edge_x - step.x, 0.16);
-        assert!(clear >= want, "{clear}");
-        // It rolls while the others hold, and once is enough.
-        let cmds = planner.hold_all_rolling(&s);
-        assert!(matches!(
-            cmds[leg.index()],
-            proto::LegCommand::TipPosition { .. }
-        ));
-        assert!(!planner.free_leg_backs_off(&s, leg, &step));
-        // A move that keeps the links clear needs none.
-        let mut planner = GaitPlanner::new(&Config::default()).unwrap();
-        planner.climbed[0] = true;
-        planner.heights[0] = 0.04;
-        assert!(!planner.free_leg_backs_off(&s, leg, &Vector3::new(0.01, 0.0, 0.0)));
     }
 }
