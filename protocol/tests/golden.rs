@@ -5,17 +5,9 @@
 
 #![allow(clippy::unwrap_used)]
 
-use std::path::PathBuf;
-
 use hwlv_protocol::*;
 
 mod common;
-
-fn golden_path(kind: MessageKind) -> PathBuf {
-    common::manifest_dir()
-        .join("tests/golden")
-        .join(format!("{kind}.hex"))
-}
 
 /// Lowercase hex, 32 bytes per line.
 fn to_hex(bytes: &[u8]) -> String {
@@ -29,26 +21,6 @@ fn to_hex(bytes: &[u8]) -> String {
     out
 }
 
-fn from_hex(text: &str) -> Vec<u8> {
-    let digits: Vec<u8> = text.bytes().filter(|b| !b.is_ascii_whitespace()).collect();
-    assert_eq!(digits.len() % 2, 0, "odd number of hex digits");
-    digits
-        .chunks(2)
-        .map(|pair| u8::from_str_radix(std::str::from_utf8(pair).unwrap(), 16).unwrap())
-        .collect()
-}
-
-fn read_golden(kind: MessageKind) -> Vec<u8> {
-    let path = golden_path(kind);
-    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| {
-        panic!(
-            "cannot read {}: {e} (generate with HWLV_BLESS_GOLDEN=1)",
-            path.display()
-        )
-    });
-    from_hex(&text)
-}
-
 #[test]
 fn encoding_matches_golden_bytes() {
     let bless = std::env::var_os("HWLV_BLESS_GOLDEN").is_some();
@@ -56,15 +28,15 @@ fn encoding_matches_golden_bytes() {
         let kind = msg.kind();
         let bytes = encode(&msg);
         if bless {
-            std::fs::write(golden_path(kind), to_hex(&bytes)).unwrap();
+            std::fs::write(common::golden_path(kind), to_hex(&bytes)).unwrap();
             continue;
         }
-        let golden = read_golden(kind);
+        let golden = common::read_golden(kind);
         assert!(
             bytes == golden,
             "wire encoding of {kind} changed — bump PROTOCOL_VERSION and update \
              protocol/README.md and the golden files\n(golden file {})\nnow:\n{}",
-            golden_path(kind).display(),
+            common::golden_path(kind).display(),
             to_hex(&bytes)
         );
     }
@@ -74,7 +46,7 @@ fn encoding_matches_golden_bytes() {
 fn golden_files_still_decode_to_the_examples() {
     for msg in common::golden_examples() {
         let kind = msg.kind();
-        let golden = read_golden(kind);
+        let golden = common::read_golden(kind);
         assert_eq!(
             decode(&golden).as_ref(),
             Ok(&msg),
@@ -89,7 +61,7 @@ fn golden_files_still_decode_to_the_examples() {
 #[test]
 fn golden_frames_carry_the_current_version() {
     for kind in MessageKind::ALL {
-        let golden = read_golden(kind);
+        let golden = common::read_golden(kind);
         assert_eq!(&golden[0..4], b"HWLV");
         assert_eq!(
             u16::from_le_bytes([golden[4], golden[5]]),

@@ -4,8 +4,6 @@
 
 #![allow(clippy::unwrap_used)]
 
-use std::process::Command;
-
 use hwlv_protocol::*;
 
 mod common;
@@ -52,34 +50,12 @@ fn expected_lines(m: &SensorReadings) -> Vec<(String, Vec<String>)> {
 #[test]
 fn python_recipe_decodes_the_golden_sensor_readings() {
     let dir = common::manifest_dir().join("tests");
-    let golden = dir.join("golden/sensor_readings.hex");
-    let output = match Command::new("python3")
-        .arg(dir.join("decode_sensor_readings.py"))
-        .arg(&golden)
-        .output()
-    {
-        Ok(output) => output,
-        Err(e) => {
-            println!("note: python3 not available ({e}); skipping the Python recipe test");
-            return;
-        }
+    let golden = common::golden_path(MessageKind::SensorReadings);
+    let Some(stdout) = common::python_stdout(&dir.join("decode_sensor_readings.py"), &golden)
+    else {
+        return;
     };
-    assert!(
-        output.status.success(),
-        "python recipe failed: {}\n{}",
-        output.status,
-        String::from_utf8_lossy(&output.stderr)
-    );
-    let stdout = String::from_utf8(output.stdout).unwrap();
-
-    let hex: String = std::fs::read_to_string(&golden)
-        .unwrap()
-        .split_whitespace()
-        .collect();
-    let bytes: Vec<u8> = (0..hex.len())
-        .step_by(2)
-        .map(|i| u8::from_str_radix(&hex[i..i + 2], 16).unwrap())
-        .collect();
+    let bytes = common::read_golden(MessageKind::SensorReadings);
     let Ok(Message::SensorReadings(rust)) = decode(&bytes) else {
         panic!("golden sensor_readings does not decode")
     };

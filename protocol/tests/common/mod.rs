@@ -17,6 +17,62 @@ pub fn manifest_dir() -> std::path::PathBuf {
         .map_or_else(|| env!("CARGO_MANIFEST_DIR").into(), Into::into)
 }
 
+/// Where the golden frame of `kind` is checked in.
+pub fn golden_path(kind: MessageKind) -> std::path::PathBuf {
+    manifest_dir()
+        .join("tests/golden")
+        .join(format!("{kind}.hex"))
+}
+
+/// The bytes of a hex text (whitespace between the digits, as in the golden files, ignored).
+pub fn from_hex(text: &str) -> Vec<u8> {
+    let digits: Vec<u8> = text.bytes().filter(|b| !b.is_ascii_whitespace()).collect();
+    assert_eq!(digits.len() % 2, 0, "odd number of hex digits");
+    digits
+        .chunks(2)
+        .map(|pair| u8::from_str_radix(std::str::from_utf8(pair).unwrap(), 16).unwrap())
+        .collect()
+}
+
+/// The golden frame of `kind`.
+pub fn read_golden(kind: MessageKind) -> Vec<u8> {
+    let path = golden_path(kind);
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| {
+        panic!(
+            "cannot read {}: {e} (generate with HWLV_BLESS_GOLDEN=1)",
+            path.display()
+        )
+    });
+    from_hex(&text)
+}
+
+/// What `python3 script arg` prints; `None`, with a note, where python3 is not installed. A run
+/// that fails panics with its stderr.
+pub fn python_stdout(script: &std::path::Path, arg: &std::path::Path) -> Option<String> {
+    let output = match std::process::Command::new("python3")
+        .arg(script)
+        .arg(arg)
+        .output()
+    {
+        Ok(output) => output,
+        Err(e) => {
+            println!(
+                "note: python3 not available ({e}); skipping {}",
+                script.display()
+            );
+            return None;
+        }
+    };
+    assert!(
+        output.status.success(),
+        "{} failed: {}\n{}",
+        script.display(),
+        output.status,
+        String::from_utf8_lossy(&output.stderr)
+    );
+    Some(String::from_utf8(output.stdout).unwrap())
+}
+
 /// The robot id used by every example.
 pub fn robot() -> RobotId {
     RobotId::new("hwlv-01").unwrap()

@@ -60,9 +60,10 @@ impl<K: PartialEq> Checkpoint<K> {
         }
     }
 
-    /// The first save, before the service serves: a state that cannot be saved is an error
-    /// that names the file (a restart would start the climb over), not a line on stderr later.
-    pub fn start(&mut self, snapshot: &str) -> anyhow::Result<()> {
+    /// The first save, before the service serves (its motion `key` and sim time `t` then): a
+    /// state that cannot be saved is an error that names the file (a restart would start the
+    /// climb over), not a line on stderr later.
+    pub fn start(&mut self, key: K, t: f64, snapshot: &str) -> anyhow::Result<()> {
         self.save(snapshot).with_context(|| {
             format!(
                 "the {} cannot save its state to {} (a restart would start the climb over)",
@@ -70,6 +71,7 @@ impl<K: PartialEq> Checkpoint<K> {
                 self.path.display()
             )
         })?;
+        self.last = Some((key, t));
         self.saves += 1;
         Ok(())
     }
@@ -177,7 +179,11 @@ mod tests {
         assert!(e.contains("absent.json"), "{e}");
         // A state that cannot be written is refused before the service serves.
         let mut c: Checkpoint = Checkpoint::new("planner", &dir.join("no-such-dir/planner.json"));
-        let e = format!("{:#}", c.start(&planner.snapshot()).unwrap_err());
+        let e = format!(
+            "{:#}",
+            c.start(planner.motion_key(), 0.0, &planner.snapshot())
+                .unwrap_err()
+        );
         assert!(
             e.contains("the planner cannot save its state") && e.contains("no-such-dir"),
             "{e}"

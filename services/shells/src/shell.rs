@@ -71,7 +71,7 @@ pub async fn start_planner(
     };
     let mut checkpoint = saved.map(|s| Checkpoint::new("planner", &s.path));
     if let Some(c) = &mut checkpoint {
-        c.start(&core.snapshot())?;
+        c.start(core.motion_key(), core.last_sim_s(), &core.snapshot())?;
     }
     let mut last: Option<(proto::Phase, Option<hwlv_model::LegId>, u8)> = None;
     // Sensing and leg control gone: the planner holds (it hears of them by their tokens).
@@ -226,7 +226,8 @@ pub async fn start_leg_control(
     };
     let mut checkpoint = saved.map(|s| Checkpoint::new("leg control", &s.path));
     if let Some(c) = &mut checkpoint {
-        c.start(&core.snapshot())?;
+        // Its sim time comes with the states: from 0, a resumed one saves again at its first.
+        c.start(core.motion_key(), 0.0, &core.snapshot())?;
     }
     // The planner gone: leg control holds the posture on its own.
     let (alive_sub, mut alive) = watch_alive(session, robot).await?;
