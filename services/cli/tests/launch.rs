@@ -4,7 +4,8 @@
 //! middle of a climb of the step (one while each of the first three legs presses the face);
 //! the launch restarts each (a restarted planner resumes from its saved state). The plant sees
 //! each token withdrawn and the drives hold within 100 ms of it; the robot never falls, keeps
-//! its margin of stability, and the climb succeeds with all four legs.
+//! its margin of stability, and the climb succeeds with all four legs. A planner restarted
+//! mid-climb without a saved state holds the robot and ends the run safe.
 #![allow(clippy::unwrap_used)]
 
 use std::collections::BTreeMap;
@@ -18,7 +19,15 @@ use hwlv_protocol as proto;
 mod common;
 use common::{free_port, watch_status, Guard};
 
-fn launch_file(dir: &std::path::Path, port: u16, plant_args: &str) -> std::path::PathBuf {
+/// The launch file of the tests' one host; the planner saves its state to `planner_state` (or
+/// to none).
+fn launch_file(
+    dir: &std::path::Path,
+    port: u16,
+    plant_args: &str,
+    planner_state: Option<&str>,
+) -> std::path::PathBuf {
+    let state = planner_state.map_or(String::new(), |f| format!("state = \"{f}\""));
     let text = format!(
         r#"
 [zenoh]
@@ -45,7 +54,7 @@ state = "leg_control.json"
 
 [[service]]
 name = "planner"
-state = "planner.json"
+{state}
 "#
     );
     let path = dir.join("host.toml");
@@ -58,28 +67,25 @@ fn kill(pid: u32) {
     rustix::process::kill_process(pid, rustix::process::Signal::KILL).unwrap();
 }
 
-#[test]
-fn services_killed_mid_climb_are_restarted_and_the_climb_succeeds() {
-    let dir = std::env::temp_dir().join(format!("hwlv-launch-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let port = free_port();
-    let file = launch_file(
-        &dir,
-        port,
-        r#""--step-height", "0.08", "--seconds", "400", "--json""#,
-    );
+/// A running `hwlv launch`: the pid of each service as the launch starts it, and its log.
+struct Launched {
+    launch: Guard,
+    pids: Arc<Mutex<BTreeMap<String, u32>>>,
+    log: Arc<Mutex<Vec<String>>>,
+}
+
+fn start_launch(file: &std::path::Path, dir: &std::path::Path) -> Launched {
     let mut launch = Guard(
         Command::new(env!("CARGO_BIN_EXE_hwlv"))
             .arg("launch")
-            .arg(&file)
+            .arg(file)
             .arg("--run-dir")
-            .arg(&dir)
+            .arg(dir)
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
             .unwrap(),
     );
-    // The pid of each service as the launch starts it, and its log.
     let pids: Arc<Mutex<BTreeMap<String, u32>>> = Arc::default();
     let log: Arc<Mutex<Vec<String>>> = Arc::default();
     {
@@ -97,53 +103,87 @@ fn services_killed_mid_climb_are_restarted_and_the_climb_succeeds() {
             }
         });
     }
-    // Watch the planner's status through the router, as any client on the network could.
-    let watch = watch_status(&format!("tcp/127.0.0.1:{port}"));
-    let rx = &watch.rx;
-    // Kill one service while each of the first three legs presses the face.
-    let victims = ["leg_control", "sensing", "planner"];
-    let mut killed = 0;
-    let t0 = Instant::now();
-    while killed < victims.len() {
-        assert!(
-            t0.elapsed() < Duration::from_secs(600),
-            "no climb to kill in: {:?}",
-            log.lock().unwrap()
-        );
-        if let Ok(Some(status)) = launch.0.try_wait() {
-            panic!(
-                "the launch ended ({status}) after {killed} kills: {}",
-                log.lock().unwrap().join("\n")
+    Launched { launch, pids, log }
+}
+
+impl Launched {
+    /// Kills each of `victims` in turn (SIGKILL) while the leg of its turn climbs: the first
+    /// while the first leg presses the face, the next while the second does, and so on.
+    fn kill_while_climbing(
+        &mut self,
+        rx: &std::sync::mpsc::Receiver<proto::PlannerStatus>,
+        victims: &[&str],
+    ) {
+        let mut killed = 0;
+        let t0 = Instant::now();
+        while killed < victims.len() {
+            assert!(
+                t0.elapsed() < Duration::from_secs(600),
+                "no climb to kill in: {:?}",
+                self.log.lock().unwrap()
             );
-        }
-        let Ok(st) = rx.recv_timeout(Duration::from_secs(1)) else {
-            continue;
-        };
-        if st.phase == proto::Phase::Climbing && st.legs_climbed as usize == killed {
-            let name = victims[killed];
-            let pid = pids.lock().unwrap()[name];
-            kill(pid);
-            eprintln!(
-                "killed {name} (pid {pid}) at {:.3} s, leg {:?} climbing",
-                st.header.sim_time_ns as f64 * 1e-9,
-                st.lifted_leg
-            );
-            killed += 1;
+            if let Ok(Some(status)) = self.launch.0.try_wait() {
+                panic!(
+                    "the launch ended ({status}) after {killed} kills: {}",
+                    self.log.lock().unwrap().join("\n")
+                );
+            }
+            let Ok(st) = rx.recv_timeout(Duration::from_secs(1)) else {
+                continue;
+            };
+            if st.phase == proto::Phase::Climbing && st.legs_climbed as usize == killed {
+                let name = victims[killed];
+                let pid = self.pids.lock().unwrap()[name];
+                kill(pid);
+                eprintln!(
+                    "killed {name} (pid {pid}) at {:.3} s, leg {:?} climbing",
+                    st.header.sim_time_ns as f64 * 1e-9,
+                    st.lifted_leg
+                );
+                killed += 1;
+            }
         }
     }
-    let mut stdout = String::new();
-    use std::io::Read;
-    launch
-        .0
-        .stdout
-        .take()
-        .unwrap()
-        .read_to_string(&mut stdout)
-        .unwrap();
-    let status = launch.0.wait().unwrap();
-    let log = log.lock().unwrap().join("\n");
-    assert!(status.success(), "{stdout}\n{log}");
-    let report: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+
+    /// Waits for the launch to end: its exit status, the report (its last line on stdout) and
+    /// its log.
+    fn finish(mut self) -> (std::process::ExitStatus, serde_json::Value, String) {
+        let mut stdout = String::new();
+        use std::io::Read;
+        self.launch
+            .0
+            .stdout
+            .take()
+            .unwrap()
+            .read_to_string(&mut stdout)
+            .unwrap();
+        let status = self.launch.0.wait().unwrap();
+        let log = self.log.lock().unwrap().join("\n");
+        let report = serde_json::from_str(stdout.lines().last().unwrap_or_default())
+            .unwrap_or_else(|e| panic!("no report ({e}): {stdout}\n{log}"));
+        (status, report, log)
+    }
+}
+
+#[test]
+fn services_killed_mid_climb_are_restarted_and_the_climb_succeeds() {
+    let dir = std::env::temp_dir().join(format!("hwlv-launch-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let port = free_port();
+    let file = launch_file(
+        &dir,
+        port,
+        r#""--step-height", "0.08", "--seconds", "400", "--json""#,
+        Some("planner.json"),
+    );
+    let mut launched = start_launch(&file, &dir);
+    // Watch the planner's status through the router, as any client on the network could.
+    let watch = watch_status(&format!("tcp/127.0.0.1:{port}"));
+    // Kill one service while each of the first three legs presses the face.
+    let victims = ["leg_control", "sensing", "planner"];
+    launched.kill_while_climbing(&watch.rx, &victims);
+    let (status, report, log) = launched.finish();
+    assert!(status.success(), "{report}\n{log}");
     eprintln!(
         "{}",
         serde_json::to_string_pretty(&report["outages"]).unwrap()
@@ -191,5 +231,35 @@ fn services_killed_mid_climb_are_restarted_and_the_climb_succeeds() {
             .any(|e| e.contains("restarted: climbing resumed")),
         "{events:?}"
     );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_planner_restarted_mid_climb_without_its_state_holds_the_robot_and_ends_safe() {
+    // No state file: the relaunched planner cannot resume. It sees a leg in the air, lowers it,
+    // and ends the run failed on four wheels, where a planner starting over would drive on.
+    let dir = std::env::temp_dir().join(format!("hwlv-launch-fresh-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let port = free_port();
+    let file = launch_file(
+        &dir,
+        port,
+        r#""--step-height", "0.08", "--seconds", "200", "--json""#,
+        None,
+    );
+    let mut launched = start_launch(&file, &dir);
+    let watch = watch_status(&format!("tcp/127.0.0.1:{port}"));
+    launched.kill_while_climbing(&watch.rx, &["planner"]);
+    let (_, report, log) = launched.finish();
+    assert_eq!(report["success"], false, "{report}");
+    assert!(report["fell"].is_null(), "{report}");
+    assert_eq!(report["legs_climbed"], 0, "{report}");
+    let reason = report["reason"].as_str().unwrap();
+    assert!(
+        reason.contains("started without a saved state") && reason.contains("carries no load"),
+        "{reason}\n{log}"
+    );
+    let mos = report["min_mos_m"].as_f64().unwrap();
+    assert!(mos > 0.02, "MoS {mos}");
     let _ = std::fs::remove_dir_all(&dir);
 }

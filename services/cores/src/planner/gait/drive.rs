@@ -10,6 +10,57 @@ impl GaitPlanner {
         !self.climbed[leg.index()] && (leg.is_front() || fronts_up)
     }
 
+    /// A planner that starts afresh (no saved state) drives only where the sensing state
+    /// proves the robot stands on four wheels at one level: every wheel loaded and the ankles,
+    /// levelled by the IMU, within `gait.min_step_m` of each other in height (what counts as a
+    /// leg on a step). Until `gait.settle_s` after its start it waits for the wheels to load (the
+    /// robot settling on its springs). Anything else is a robot mid-climb, whose phase it cannot
+    /// know: it fails safe, lowering a leg that carries nothing to the ground, and holds.
+    pub(super) fn start(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
+        let g = &self.config.gait;
+        let brake = std::array::from_fn(|_| proto::LegCommand::Brake);
+        let unloaded: Vec<LegId> = LegId::ALL
+            .into_iter()
+            .filter(|l| !s.legs[l.index()].contact)
+            .collect();
+        let z: [f64; 4] = std::array::from_fn(|i| s.legs[i].ankle_world_m[2]);
+        let (lo, hi) = z
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), z| {
+                (lo.min(*z), hi.max(*z))
+            });
+        let why = if !unloaded.is_empty() {
+            if self.now - self.phase_t0 < g.settle_s {
+                return brake;
+            }
+            let names: Vec<String> = unloaded.iter().map(LegId::to_string).collect();
+            format!("{} carries no load", names.join(", "))
+        } else if hi - lo > g.min_step_m {
+            let raised: Vec<String> = LegId::ALL
+                .into_iter()
+                .filter(|l| z[l.index()] - lo > g.min_step_m)
+                .map(|l| format!("{l} {:.3} m", z[l.index()] - lo))
+                .collect();
+            format!(
+                "the ankles are not at one level ({} above the lowest; gait.min_step_m = {} m)",
+                raised.join(", "),
+                g.min_step_m
+            )
+        } else {
+            let wheel_rad_s = g.drive_wheel_rad_s;
+            self.enter(Phase::Driving, "drive at constant wheel speed");
+            return std::array::from_fn(|_| proto::LegCommand::Drive { wheel_rad_s });
+        };
+        if let [leg] = unloaded[..] {
+            self.lifted = Some(leg);
+        }
+        self.fail(format!(
+            "started without a saved state while the robot does not stand on four wheels at one \
+             level: {why}; a climb cannot be resumed without its state, and the robot holds"
+        ));
+        self.hold_all()
+    }
+
     pub(super) fn driving(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
         let g = &self.config.gait;
         // The legs that may meet the step roll free, pushed by the others: the torsion spring of
@@ -162,6 +213,66 @@ impl GaitPlanner {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use crate::testing::standing;
+
+    fn at(mut s: proto::SensingState, t_s: f64) -> proto::SensingState {
+        s.header.sim_time_ns = (t_s * 1e9) as u64;
+        s
+    }
+
+    #[test]
+    fn a_fresh_planner_drives_from_four_wheels_at_one_level() {
+        let mut planner = GaitPlanner::new(&Config::default()).unwrap();
+        let s = standing(&planner.model);
+        planner.step(&at(s, 0.0));
+        assert_eq!(planner.phase(), Phase::Driving);
+    }
+
+    #[test]
+    fn a_fresh_planner_waits_for_the_wheels_to_load_then_fails_safe_without_them() {
+        let mut planner = GaitPlanner::new(&Config::default()).unwrap();
+        let mut s = standing(&planner.model);
+        s.legs[2].contact = false;
+        let settle = planner.config.gait.settle_s;
+        let tick = planner.config.sim.time_step_s;
+        let mut t = 0.0;
+        while t < 0.9 * settle {
+            let (cmds, _) = planner.step(&at(s.clone(), t));
+            assert_eq!(planner.phase(), Phase::Idle);
+            assert!(cmds.legs.iter().all(|c| *c == proto::LegCommand::Brake));
+            t += tick;
+        }
+        while t < 1.1 * settle {
+            planner.step(&at(s.clone(), t));
+            t += tick;
+        }
+        assert_eq!(planner.phase(), Phase::Failed);
+        let why = planner.failure.clone().unwrap();
+        assert!(why.contains("leg3 carries no load"), "{why}");
+        // The leg that carries nothing is lowered to the ground.
+        assert_eq!(planner.lifted, Some(LegId::Leg3));
+    }
+
+    #[test]
+    fn a_fresh_planner_mid_climb_fails_safe_and_holds_where_it_stands() {
+        // Restarted without its state with both front wheels on a 0.08 m step: it cannot know
+        // the climb's phase, so it neither drives nor moves a leg.
+        let mut planner = GaitPlanner::new(&Config::default()).unwrap();
+        let mut s = standing(&planner.model);
+        for l in [LegId::Leg1, LegId::Leg2] {
+            s.legs[l.index()].ankle_world_m[2] += 0.08;
+            s.legs[l.index()].ankle_platform_m[2] += 0.08;
+        }
+        let (cmds, _) = planner.step(&at(s, 50.0));
+        assert_eq!(planner.phase(), Phase::Failed);
+        let why = planner.failure.clone().unwrap();
+        assert!(why.contains("leg1 0.080 m, leg2 0.080 m"), "{why}");
+        assert!(
+            cmds.legs.iter().all(|c| *c == proto::LegCommand::Brake),
+            "{cmds:?}"
+        );
+        assert_eq!(planner.lifted, None);
+    }
 
     #[test]
     fn the_front_legs_meet_the_step_first_and_the_rear_ones_once_both_have_climbed() {

@@ -546,14 +546,8 @@ impl GaitPlanner {
     }
 
     fn phase_commands(&mut self, s: &proto::SensingState) -> [proto::LegCommand; 4] {
-        let g = self.config.gait.clone();
         match self.phase() {
-            Phase::Idle => {
-                self.enter(Phase::Driving, "drive at constant wheel speed");
-                std::array::from_fn(|_| proto::LegCommand::Drive {
-                    wheel_rad_s: g.drive_wheel_rad_s,
-                })
-            }
+            Phase::Idle => self.start(s),
             Phase::Driving => self.driving(s),
             Phase::StepDetected => self.stop_and_relax(s),
             Phase::RelocatingSupport => {
