@@ -1,8 +1,9 @@
 //! The versioned binary wire format (layout in `protocol/README.md`).
 //!
 //! A frame is a 12-byte prefix (`b"HWLV"`, `u16` version, `u8` kind, `u8` reserved = 0,
-//! `u32` length of the rest), the common header (robot id as `u8` length + UTF-8, `u64` seq,
-//! `u64` sim time in ns), then the body of the message. Everything is little-endian with no
+//! `u32` length of the header and body), the common header (robot id as `u8` length + UTF-8,
+//! `u64` seq, `u64` sim time in ns), the body of the message, then a `u32` checksum: the
+//! CRC-32 (IEEE 802.3, as zlib's `crc32`) of every byte before it. Everything is little-endian with no
 //! padding; `f64` is IEEE-754; bools are one byte 0/1; enums a `u8` tag then the variant's
 //! fields; options a `u8` flag 0/1 then the value; vectors a `u16` count then the items;
 //! strings a `u16` byte length then UTF-8.
@@ -10,7 +11,8 @@
 //! Decoding is strict, so a frame decodes to at most one message and re-encoding any decoded
 //! message gives back the same bytes: unknown tags, bools other than 0/1, a non-zero reserved
 //! byte, NaN or infinite floats, a length that does not match, and trailing bytes are all
-//! refused.
+//! refused. The checksum is checked first, after the magic and the version: a frame corrupted
+//! on the way is refused as that, whatever byte was hit.
 
 mod error;
 mod fields;
@@ -33,10 +35,28 @@ pub const MAGIC: [u8; 4] = *b"HWLV";
 
 /// Version of the wire format. Any change to the bytes of any message, or to the meaning or
 /// unit of a field, bumps it; receivers refuse every other version.
-pub const PROTOCOL_VERSION: u16 = 5;
+pub const PROTOCOL_VERSION: u16 = 6;
 
 /// Length of the fixed frame prefix (magic, version, kind, reserved, length), in bytes.
 pub const FRAME_PREFIX_LEN: usize = 12;
+
+/// Length of the checksum that ends every frame, in bytes.
+pub const CHECKSUM_LEN: usize = 4;
+
+/// The checksum of a frame's bytes before it: CRC-32 (IEEE 802.3), as zlib's `crc32`.
+pub fn checksum(bytes: &[u8]) -> u32 {
+    crc32fast::hash(bytes)
+}
+
+/// Writes into the last [`CHECKSUM_LEN`] bytes of `frame` the checksum of the bytes before
+/// them: for tools and tests that edit a frame on purpose and want it judged on its content.
+/// A frame shorter than the checksum is left as it is.
+pub fn reseal(frame: &mut [u8]) {
+    if let Some(end) = frame.len().checked_sub(CHECKSUM_LEN) {
+        let sum = checksum(&frame[..end]);
+        frame[end..].copy_from_slice(&sum.to_le_bytes());
+    }
+}
 
 /// Offset of the `u32` length in the prefix.
 const LENGTH_OFFSET: usize = 8;
@@ -75,6 +95,8 @@ pub fn encode_into(msg: &Message, buf: &mut Vec<u8>) {
     }
     let len = u32::try_from(w.len() - FRAME_PREFIX_LEN).unwrap_or(u32::MAX);
     w.patch_u32(LENGTH_OFFSET, len);
+    let sum = checksum(buf);
+    buf.extend_from_slice(&sum.to_le_bytes());
 }
 
 /// Decodes one complete frame (exactly one: trailing bytes are refused).
@@ -85,8 +107,8 @@ pub fn decode(bytes: &[u8]) -> Result<Message, DecodeError> {
 /// Reads only the frame prefix and the common header: enough to drop a message for another
 /// robot, or a stale or duplicate one, without decoding its body.
 ///
-/// The prefix is checked as by [`decode`] (magic, version, kind, reserved byte, declared
-/// length against the buffer's length); the body is not looked at.
+/// The prefix and the checksum are checked as by [`decode`] (magic, version, checksum, kind,
+/// reserved byte, declared length against the buffer's length); the body is not decoded.
 pub fn peek_header(bytes: &[u8]) -> Result<(MessageKind, Header), DecodeError> {
     let mut frame = open_frame(bytes)?;
     let header = get_header(&mut frame.reader)?;
@@ -113,6 +135,25 @@ fn open_frame(bytes: &[u8]) -> Result<Frame<'_>, DecodeError> {
             supported: PROTOCOL_VERSION,
         });
     }
+    let Some(end) = bytes
+        .len()
+        .checked_sub(CHECKSUM_LEN)
+        .filter(|end| *end >= FRAME_PREFIX_LEN)
+    else {
+        return Err(DecodeError::Truncated {
+            needed: FRAME_PREFIX_LEN + CHECKSUM_LEN,
+            available: bytes.len(),
+            field: f::frame::CHECKSUM,
+        });
+    };
+    let (framed, tail) = bytes.split_at(end);
+    let found = u32::from_le_bytes([tail[0], tail[1], tail[2], tail[3]]);
+    let computed = checksum(framed);
+    if found != computed {
+        return Err(DecodeError::ChecksumMismatch { found, computed });
+    }
+    let mut r = Reader::new(framed);
+    r.take(6, f::frame::VERSION)?;
     let code = r.u8(f::frame::KIND)?;
     let kind = MessageKind::from_code(code).ok_or(DecodeError::UnknownKind(code))?;
     let reserved = r.u8(f::frame::RESERVED)?;

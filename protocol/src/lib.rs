@@ -27,8 +27,8 @@ mod seq;
 
 pub use batch::{batch_frames, BatchError, LogBatchWriter, BATCH_MAGIC, BATCH_PREFIX_LEN};
 pub use codec::{
-    decode, encode, encode_into, peek_header, DecodeError, FRAME_PREFIX_LEN, MAGIC,
-    PROTOCOL_VERSION,
+    checksum, decode, encode, encode_into, peek_header, reseal, DecodeError, CHECKSUM_LEN,
+    FRAME_PREFIX_LEN, MAGIC, PROTOCOL_VERSION,
 };
 pub use keys::{
     alive_key, alive_pattern, all_key, log_pattern, Service, Stream, KEY_ROOT, LOG_CHUNK,

@@ -6,8 +6,66 @@ use hwlv_protocol::*;
 
 mod common;
 
+// The tests edit a frame's content (everything before its checksum); `decode` and `peek_header`
+// here seal it with its checksum first, so that each edit is judged on what it changed. The
+// checksum itself is tested on whole frames (`a_corrupted_frame_is_refused_by_its_checksum`).
+
+/// A frame's content: its bytes before the checksum.
+fn content(msg: &Message) -> Vec<u8> {
+    let mut bytes = encode(msg);
+    bytes.truncate(bytes.len() - CHECKSUM_LEN);
+    bytes
+}
+
 fn frame(msg: impl Into<Message>) -> Vec<u8> {
-    encode(&msg.into())
+    content(&msg.into())
+}
+
+/// The content with its checksum after it: a whole frame.
+fn sealed(content: &[u8]) -> Vec<u8> {
+    let mut bytes = content.to_vec();
+    bytes.extend_from_slice(&checksum(content).to_le_bytes());
+    bytes
+}
+
+fn decode(content: &[u8]) -> Result<Message, DecodeError> {
+    hwlv_protocol::decode(&sealed(content))
+}
+
+fn peek_header(content: &[u8]) -> Result<(MessageKind, Header), DecodeError> {
+    hwlv_protocol::peek_header(&sealed(content))
+}
+
+#[test]
+fn a_corrupted_frame_is_refused_by_its_checksum() {
+    for msg in common::variant_examples() {
+        let whole = encode(&msg);
+        assert_eq!(hwlv_protocol::decode(&whole).as_ref(), Ok(&msg));
+        let n = whole.len();
+        // The checksum is the CRC-32 of the bytes before it, little-endian.
+        assert_eq!(
+            whole[n - CHECKSUM_LEN..],
+            checksum(&whole[..n - CHECKSUM_LEN]).to_le_bytes()
+        );
+        for at in [6, 7, 8, 12, n / 2, n - 1] {
+            let mut broken = whole.clone();
+            broken[at] ^= 0x10;
+            let err = hwlv_protocol::decode(&broken).unwrap_err();
+            assert!(
+                matches!(err, DecodeError::ChecksumMismatch { .. }),
+                "{} byte {at}: {err}",
+                msg.kind()
+            );
+            assert!(err.to_string().starts_with("frame.checksum: "), "{err}");
+            assert!(hwlv_protocol::peek_header(&broken).is_err());
+            // Resealed, the same bytes are judged on their content.
+            reseal(&mut broken);
+            assert!(!matches!(
+                hwlv_protocol::decode(&broken),
+                Err(DecodeError::ChecksumMismatch { .. })
+            ));
+        }
+    }
 }
 
 /// Rewrites the frame's length field to match its current size.
@@ -28,7 +86,7 @@ fn every_example_round_trips() {
         assert!(examples.iter().any(|m| m.kind() == kind), "{kind}");
     }
     for msg in &examples {
-        let bytes = encode(msg);
+        let bytes = content(msg);
         assert_eq!(decode(&bytes).as_ref(), Ok(msg), "{}", msg.kind());
         let (kind, header) = peek_header(&bytes).unwrap();
         assert_eq!(kind, msg.kind());
@@ -133,7 +191,7 @@ fn a_frame_relabelled_as_another_kind_is_refused() {
             if kind == msg.kind() {
                 continue;
             }
-            let mut bytes = encode(&msg);
+            let mut bytes = content(&msg);
             bytes[6] = kind.code();
             assert!(decode(&bytes).is_err(), "{} read as {kind}", msg.kind());
         }
@@ -163,9 +221,14 @@ fn bad_magic_and_reserved_byte() {
 #[test]
 fn every_truncation_is_refused_with_a_field() {
     for msg in common::variant_examples() {
-        let bytes = encode(&msg);
+        let bytes = content(&msg);
         for len in 0..bytes.len() {
-            let err = decode(&bytes[..len]).unwrap_err();
+            // Shorter than the prefix, as it came (sealed, the checksum would read as the magic).
+            let err = if len < FRAME_PREFIX_LEN {
+                hwlv_protocol::decode(&bytes[..len]).unwrap_err()
+            } else {
+                decode(&bytes[..len]).unwrap_err()
+            };
             assert!(
                 matches!(err, DecodeError::Truncated { .. }),
                 "{} cut at {len}: {err}",
@@ -294,7 +357,7 @@ fn nan_is_refused_naming_the_field() {
         ),
     ];
     for (msg, field) in cases {
-        let err = decode(&encode(&msg)).unwrap_err();
+        let err = decode(&content(&msg)).unwrap_err();
         assert_eq!(err, DecodeError::NonFinite { field });
         assert!(err.to_string().starts_with(field), "{err}");
     }
@@ -466,7 +529,7 @@ fn long_polygon_round_trips() {
     let mut status = common::planner_status();
     status.support_polygon_m = (0..1000).map(|i| [f64::from(i), -f64::from(i)]).collect();
     let msg: Message = status.into();
-    assert_eq!(decode(&encode(&msg)), Ok(msg));
+    assert_eq!(decode(&content(&msg)), Ok(msg));
 }
 
 #[test]
@@ -519,7 +582,7 @@ fn errors_display_their_field() {
 #[test]
 fn peek_header_reads_only_the_header() {
     let msg: Message = common::sensing_state().into();
-    let mut bytes = encode(&msg);
+    let mut bytes = content(&msg);
     let body = body_offset();
     bytes[body..body + 8].copy_from_slice(&f64::NAN.to_le_bytes());
     assert!(decode(&bytes).is_err());
@@ -535,7 +598,7 @@ fn seq_filter_on_decoded_headers() {
     let mut verdicts = Vec::new();
     for seq in [1u64, 2, 2, 1, 5, 6] {
         msg.header_mut().seq = seq;
-        let (_, header) = peek_header(&encode(&msg)).unwrap();
+        let (_, header) = peek_header(&content(&msg)).unwrap();
         verdicts.push(filter.accept(&header));
     }
     assert_eq!(

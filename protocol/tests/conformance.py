@@ -11,8 +11,9 @@ import json
 import math
 import struct
 import sys
+import zlib
 
-VERSION = 5
+VERSION = 6
 KINDS = {1: "sensor_readings", 2: "ground_truth", 3: "joint_targets", 4: "sensing_state",
          5: "leg_commands", 6: "planner_status", 7: "barrier"}
 PHASES = ["idle", "driving", "step_detected", "redistributing", "relocating_support",
@@ -218,6 +219,12 @@ def decode(frame: bytes) -> dict:
         raise Refused("magic")
     if version != VERSION:
         raise Refused(f"version {version}")
+    if len(frame) < 16:
+        raise Refused("shorter than the prefix and checksum")
+    (checksum,) = struct.unpack_from("<I", frame, len(frame) - 4)
+    frame = frame[:-4]
+    if zlib.crc32(frame) != checksum:
+        raise Refused("checksum")
     if kind not in KINDS:
         raise Refused(f"kind {kind}")
     if reserved != 0:

@@ -14,7 +14,8 @@ fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
-/// Frames the decoder must refuse: each a golden frame with one thing wrong.
+/// Frames the decoder must refuse: each a golden frame with one thing wrong (resealed with its
+/// checksum, so that it is refused for that thing), and one with a byte corrupted.
 fn broken() -> Vec<(Vec<u8>, &'static str)> {
     let [sensing, commands, status] = [
         MessageKind::SensingState,
@@ -25,11 +26,15 @@ fn broken() -> Vec<(Vec<u8>, &'static str)> {
     let (sensing, commands, status) = (&sensing, &commands, &status);
     // The first byte of the body, after the header and its robot id.
     let body = |f: &[u8]| 29 + usize::from(f[12]);
+    // The edit is made to the frame's content (before the checksum), which is then resealed.
     let edited = |f: &Vec<u8>, edit: &dyn Fn(&mut Vec<u8>)| {
-        let mut f = f.clone();
+        let mut f = f[..f.len() - CHECKSUM_LEN].to_vec();
         edit(&mut f);
+        f.extend_from_slice(&checksum(&f).to_le_bytes());
         f
     };
+    let mut corrupted = sensing.clone();
+    corrupted[20] ^= 0x01;
     let at_status = body(status);
     assert_eq!(
         status[at_status + 1],
@@ -37,6 +42,7 @@ fn broken() -> Vec<(Vec<u8>, &'static str)> {
         "the golden status has a lifted leg"
     );
     vec![
+        (corrupted, "a flipped bit (the checksum does not match)"),
         (
             edited(sensing, &|f| f[4] = f[4].wrapping_add(1)),
             "a version other than the current one",

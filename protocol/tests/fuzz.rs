@@ -371,6 +371,8 @@ proptest! {
         payload.extend_from_slice(&body);
         bytes.extend_from_slice(&u32::try_from(payload.len()).unwrap().to_le_bytes());
         bytes.extend_from_slice(&payload);
+        // Sealed with a valid checksum, so that the body is what the decoder judges.
+        bytes.extend_from_slice(&checksum(&bytes).to_le_bytes());
         check_any_input(&bytes)?;
     }
 
@@ -379,15 +381,24 @@ proptest! {
         index in 0usize..1000,
         mutations in prop::collection::vec(mutation(), 1..4),
         fix_length in any::<bool>(),
+        resealed in any::<bool>(),
     ) {
+        // Mutated as they come (the checksum refuses them), or mutated in their content and
+        // sealed again with a valid checksum (the decoder then judges what changed).
         let examples = common::variant_examples();
         let mut bytes = encode(&examples[index % examples.len()]);
+        if resealed {
+            bytes.truncate(bytes.len() - CHECKSUM_LEN);
+        }
         for m in &mutations {
             apply(&mut bytes, m);
         }
         if fix_length && bytes.len() >= FRAME_PREFIX_LEN {
             let len = u32::try_from(bytes.len() - FRAME_PREFIX_LEN).unwrap();
             bytes[8..12].copy_from_slice(&len.to_le_bytes());
+        }
+        if resealed {
+            bytes.extend_from_slice(&checksum(&bytes).to_le_bytes());
         }
         check_any_input(&bytes)?;
     }
@@ -398,9 +409,11 @@ proptest! {
         mutations in prop::collection::vec(mutation(), 1..3),
     ) {
         let mut bytes = encode(&msg);
+        bytes.truncate(bytes.len() - CHECKSUM_LEN);
         for m in &mutations {
             apply(&mut bytes, m);
         }
+        bytes.extend_from_slice(&checksum(&bytes).to_le_bytes());
         check_any_input(&bytes)?;
     }
 }

@@ -374,6 +374,49 @@ async fn a_fifth_of_each_stream_dropped_in_turn_and_the_robot_still_climbs() {
     eprintln!("{}", rows.join("\n"));
 }
 
+/// RELIABILITY.md, test 2: one frame in a thousand of every stream with a byte flipped. Each
+/// fails its checksum at every receiver and is refused as corrupt; nothing else is lost (no
+/// genuine message dropped as stale behind a corrupted sequence number), and the climb succeeds.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn corrupted_frames_are_refused_and_nothing_else_is_lost() {
+    use hwlv_protocol::Stream as S;
+    let c = Config::default();
+    let terrain = climb_terrain(&c, 0.08);
+    let faults = fault_file("seed = 5\n[[rule]]\nstream = \"*\"\ncorrupt = 0.001\n");
+    let r = climb_under(&c, &terrain, &faults, "0.1% of every stream corrupted").await;
+    let corrupted = |stream: S| {
+        r.faults
+            .iter()
+            .find(|(s, _)| *s == stream)
+            .map_or(0, |(_, n)| n.corrupted)
+    };
+    // Without the logger: sensing reads the readings, the planner and leg control the state,
+    // leg control the commands, the plant the targets and the status; nobody the truth.
+    let expected = corrupted(S::PlantSensors)
+        + 2 * corrupted(S::SensingState)
+        + corrupted(S::LegCommands)
+        + corrupted(S::JointTargets)
+        + corrupted(S::PlannerStatus);
+    assert!(expected > 100, "{:?}", r.faults);
+    let refused: u64 = r.inputs.values().map(|i| i.refused.total()).sum();
+    assert_eq!(refused, expected, "{:?}", r.inputs);
+    let checksum: u64 = r
+        .inputs
+        .values()
+        .map(|i| i.refused.of("corrupted frame (checksum)"))
+        .sum();
+    // A flipped bit in the magic or the version is refused as not a frame of this protocol.
+    assert!(checksum * 10 > 9 * expected, "{:?}", r.inputs);
+    for (service, i) in &r.inputs {
+        assert_eq!(i.dropped(), 0, "{service}: {i:?}");
+    }
+    eprintln!(
+        "0.1% corrupted: {expected} corrupted frames received, {checksum} refused by their \
+         checksum, {} missed ticks, {:.1} s sim in {:.1} s wall",
+        r.missed_ticks, r.sim_time_s, r.wall_time_s
+    );
+}
+
 /// A lockstep run with faults is reproducible: the same fault file, the same run, tick for
 /// tick, however late the answers come (barriers sent differ from run to run; outcomes do not).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -7,7 +7,7 @@ use crate::robot_id::RobotIdError;
 /// Why [`decode`](crate::decode) or [`peek_header`](crate::peek_header) refused a frame.
 ///
 /// Every variant names the field it is about: [`DecodeError::field`] returns it, and the
-/// `Display` text starts with it (`frame.*` for the 12-byte prefix, `header.*` for the common
+/// `Display` text starts with it (`frame.*` for the 12-byte prefix and the checksum, `header.*` for the common
 /// header, `<message_kind>.<path>` for the body, e.g. `sensor_readings.legs[2].joint_angles_rad`).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum DecodeError {
@@ -22,6 +22,13 @@ pub enum DecodeError {
         found: u16,
         /// The only version this build decodes ([`PROTOCOL_VERSION`](crate::PROTOCOL_VERSION)).
         supported: u16,
+    },
+    /// The frame's checksum does not match its bytes: it was corrupted on the way.
+    ChecksumMismatch {
+        /// The checksum the frame carries.
+        found: u32,
+        /// The CRC-32 of the bytes before it.
+        computed: u32,
     },
     /// The kind byte is not a known [`MessageKind`](crate::MessageKind) code.
     UnknownKind(u8),
@@ -87,6 +94,7 @@ impl DecodeError {
         match self {
             Self::BadMagic { .. } => "frame.magic",
             Self::UnsupportedVersion { .. } => "frame.version",
+            Self::ChecksumMismatch { .. } => "frame.checksum",
             Self::UnknownKind(_) => "frame.kind",
             Self::TrailingBytes(_) | Self::LengthMismatch { .. } => "frame.length",
             Self::InvalidRobotId(_) => "header.robot",
@@ -110,6 +118,10 @@ impl fmt::Display for DecodeError {
             Self::UnsupportedVersion { found, supported } => write!(
                 f,
                 "protocol version {found} is not supported (this build speaks version {supported})"
+            ),
+            Self::ChecksumMismatch { found, computed } => write!(
+                f,
+                "checksum {found:#010x} does not match the frame's CRC-32 {computed:#010x} (corrupted)"
             ),
             Self::UnknownKind(kind) => write!(f, "unknown message kind {kind}"),
             Self::Truncated {

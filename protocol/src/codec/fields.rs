@@ -45,6 +45,7 @@ pub(crate) mod frame {
     pub(crate) const LENGTH: &str = "frame.length";
     /// The bytes after the prefix, as declared by `frame.length`.
     pub(crate) const PAYLOAD: &str = "frame.payload";
+    pub(crate) const CHECKSUM: &str = "frame.checksum";
 }
 
 pub(crate) mod header {

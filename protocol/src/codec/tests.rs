@@ -18,6 +18,7 @@ fn every_f64_field_refuses_nan_and_infinities_naming_the_field() {
             for bad in [f64::NAN, -f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
                 let mut broken = bytes.clone();
                 broken[at..at + 8].copy_from_slice(&bad.to_le_bytes());
+                reseal(&mut broken);
                 assert_eq!(
                     decode(&broken),
                     Err(DecodeError::NonFinite { field }),
@@ -73,13 +74,34 @@ fn length_field_counts_bytes_after_prefix() {
     for msg in examples::variant_examples() {
         let bytes = encode(&msg);
         let declared = u32::from_le_bytes(bytes[8..12].try_into().unwrap());
-        assert_eq!(declared as usize, bytes.len() - FRAME_PREFIX_LEN);
+        assert_eq!(
+            declared as usize,
+            bytes.len() - FRAME_PREFIX_LEN - CHECKSUM_LEN
+        );
+    }
+}
+
+#[test]
+fn a_flipped_bit_anywhere_is_refused_as_corrupt() {
+    let bytes = encode(&examples::sensor_readings().into());
+    // Past the magic and the version, which say whether this is a frame of ours at all.
+    for at in 6..bytes.len() {
+        for bit in 0..8 {
+            let mut broken = bytes.clone();
+            broken[at] ^= 1 << bit;
+            assert!(
+                matches!(decode(&broken), Err(DecodeError::ChecksumMismatch { .. })),
+                "bit {bit} of byte {at}"
+            );
+            assert!(peek_header(&broken).is_err());
+        }
     }
 }
 
 #[test]
 fn sensor_readings_size_is_fixed() {
-    // prefix 12 + robot (1 + 7) + seq 8 + time 8 + 4 legs × 104 + IMU 32 + drives_holding 1.
+    // prefix 12 + robot (1 + 7) + seq 8 + time 8 + 4 legs × 104 + IMU 32 + drives_holding 1
+    // + checksum 4.
     let bytes = encode(&examples::sensor_readings().into());
-    assert_eq!(bytes.len(), 12 + 8 + 16 + 416 + 32 + 1);
+    assert_eq!(bytes.len(), 12 + 8 + 16 + 416 + 32 + 1 + 4);
 }

@@ -119,9 +119,15 @@ fn bad_payloads(stream: hwlv_protocol::Stream) -> Vec<Vec<u8>> {
     let mut version = good.clone();
     version[4] ^= 0x7f;
     let mut nan = good.clone();
-    // θ1 of leg 1: the legs are the body's last 4 × (6 f64 + a wheel tag) bytes.
-    let at = good.len() - 4 * (6 * 8 + 1);
+    // θ1 of leg 1: the legs are the body's last 4 × (6 f64 + a wheel tag) bytes before the
+    // checksum. Resealed, so that it is refused for its value.
+    let at = good.len() - proto::CHECKSUM_LEN - 4 * (6 * 8 + 1);
     nan[at..at + 8].copy_from_slice(&f64::NAN.to_le_bytes());
+    proto::reseal(&mut nan);
+    let mut corrupted = good.clone();
+    corrupted[at + 3] ^= 0x04;
+    let mut short = good[..good.len() - 5].to_vec();
+    proto::reseal(&mut short);
     // A valid message of a kind this key does not carry.
     let wrong = if stream == proto::Stream::JointTargets {
         proto::encode(&proto::Message::LegCommands(proto::LegCommands {
@@ -135,8 +141,9 @@ fn bad_payloads(stream: hwlv_protocol::Stream) -> Vec<Vec<u8>> {
     vec![
         b"\x00\x01 not a frame".to_vec(),
         version,
+        corrupted,
         nan,
-        good[..good.len() - 5].to_vec(),
+        short,
         targets("hwlv2"),
         wrong,
     ]
@@ -289,6 +296,7 @@ async fn bad_payloads_on_every_key_are_refused_counted_and_change_nothing() {
     let kinds = [
         "not an hwlv frame",
         "another protocol version",
+        "corrupted frame (checksum)",
         "NaN or infinite field",
         "malformed frame",
         "another robot",

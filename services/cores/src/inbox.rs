@@ -19,9 +19,10 @@ pub struct Refusals {
 
 impl Refusals {
     /// The kinds of refusal, as counted and reported.
-    pub const KINDS: [&'static str; 7] = [
+    pub const KINDS: [&'static str; 8] = [
         "not an hwlv frame",
         "another protocol version",
+        "corrupted frame (checksum)",
         "unknown message kind",
         "NaN or infinite field",
         "malformed frame",
@@ -81,9 +82,10 @@ fn decode_error_kind(e: &proto::DecodeError) -> &'static str {
     match e {
         E::BadMagic { .. } => Refusals::KINDS[0],
         E::UnsupportedVersion { .. } => Refusals::KINDS[1],
-        E::UnknownKind(_) => Refusals::KINDS[2],
-        E::NonFinite { .. } => Refusals::KINDS[3],
-        _ => Refusals::KINDS[4],
+        E::ChecksumMismatch { .. } => Refusals::KINDS[2],
+        E::UnknownKind(_) => Refusals::KINDS[3],
+        E::NonFinite { .. } => Refusals::KINDS[4],
+        _ => Refusals::KINDS[5],
     }
 }
 
@@ -176,14 +178,14 @@ impl Inbox {
         let refusal = match proto::decode(bytes) {
             Err(e) => (decode_error_kind(&e), e.to_string()),
             Ok(m) if m.header().robot != self.robot => (
-                Refusals::KINDS[5],
+                Refusals::KINDS[6],
                 format!("a message for robot {:?}", m.header().robot.as_str()),
             ),
             Ok(m) if m.kind() == proto::MessageKind::Barrier && stream.carries_barriers() => {
                 return Some(m)
             }
             Ok(m) if m.kind() != stream.kind() => (
-                Refusals::KINDS[6],
+                Refusals::KINDS[7],
                 format!("{} where {} belong", m.kind(), stream.kind()),
             ),
             Ok(m) => return Some(m),
@@ -289,20 +291,27 @@ mod tests {
         let mut version = good.clone();
         version[4] ^= 0x7f;
         let mut nan = good.clone();
-        // The first f64 of the body: θ1 of leg 1, after the prefix and the header.
-        let at = good.len() - 4 * (6 * 8 + 1);
+        // The first f64 of the body: θ1 of leg 1, after the prefix and the header (resealed, so
+        // that it is judged on its value).
+        let at = good.len() - proto::CHECKSUM_LEN - 4 * (6 * 8 + 1);
         nan[at..at + 8].copy_from_slice(&f64::NAN.to_le_bytes());
+        proto::reseal(&mut nan);
+        let mut corrupted = good.clone();
+        corrupted[at + 3] ^= 0x04;
+        let mut short = good[..good.len() - 1].to_vec();
+        proto::reseal(&mut short);
         let other = proto::encode(&targets("hwlv2", 2));
         let wrong = proto::encode(&proto::Message::LegCommands(proto::LegCommands {
             header: proto::Header::new(robot("hwlv1"), 3, 0),
             legs: Default::default(),
             source_seq: 0,
         }));
-        let bad: [(&[u8], &str); 6] = [
+        let bad: [(&[u8], &str); 7] = [
             (b"not a frame at all", "not an hwlv frame"),
             (&version, "another protocol version"),
+            (&corrupted, "corrupted frame (checksum)"),
             (&nan, "NaN or infinite field"),
-            (&good[..good.len() - 3], "malformed frame"),
+            (&short, "malformed frame"),
             (&other, "another robot"),
             (&wrong, "wrong message for the key"),
         ];
@@ -314,17 +323,17 @@ mod tests {
         for (_, kind) in &bad {
             assert_eq!(inbox.refusals().of(kind), 3, "{kind}");
         }
-        assert_eq!(inbox.refusals().total(), 18);
-        assert_eq!(inbox.reports().len(), 6, "{:#?}", inbox.reports());
+        assert_eq!(inbox.refusals().total(), 21);
+        assert_eq!(inbox.reports().len(), 7, "{:#?}", inbox.reports());
         assert!(
             inbox.reports()[0].contains("hwlv/hwlv1/"),
             "{}",
             inbox.reports()[0]
         );
         assert!(
-            inbox.reports()[4].contains("\"hwlv2\""),
+            inbox.reports()[5].contains("\"hwlv2\""),
             "{}",
-            inbox.reports()[4]
+            inbox.reports()[5]
         );
         // The good one still passes after all that.
         let next = proto::encode(&targets("hwlv1", 4));
