@@ -101,43 +101,117 @@ fn a_watchdog_hold_suspends_the_phase_and_resumes_it_where_it_stopped() {
 /// exactly as the one that went on: the snapshot holds every part of its state. After a gap
 /// (the planner was down while the robot held) its clock does not count the gap: it plans on
 /// the next state as the one that went on would have a tick later.
-#[test]
-fn a_planner_restored_mid_climb_plans_as_the_one_that_went_on() {
-    use hwlv_cores::leg_control::{CommandPairing, LegControl};
-    use hwlv_shells::direct::TargetDelay;
-    let c = Config::default();
-    let mut plant = Plant::new(
-        &c,
-        &Terrain::with_step(c.terrain.ground_size_m, 0.5, 0.08, 2.0),
-    )
-    .unwrap();
-    let mut sensing = Sensing::new(&c);
-    let mut planner = GaitPlanner::new(&c).unwrap();
-    let mut control = LegControl::new(&c);
-    let mut pairing = CommandPairing::default();
-    let mut delay = TargetDelay::default();
-    let dt = plant.time_step_s();
-    let mut climbing_ticks = 0;
-    while climbing_ticks < 300 {
-        let s = sensing.step(&plant.sensors());
-        let (cmds, _) = planner.step(&s);
-        pairing.push_state(s);
-        pairing.push_commands(cmds);
-        let (s, cmds) = pairing.answerable().unwrap();
-        let t = control.step(&s, &cmds, dt);
-        plant.set_targets(&delay.push(t.legs.clone()));
-        plant.step();
-        assert!(plant.sim_time_ns() < 60_000_000_000, "no climb by 60 s");
-        if planner.phase() == Phase::Climbing {
-            climbing_ticks += 1;
+/// The direct loop of the cores, stepped by hand, toward a 0.08 m step 0.5 m ahead.
+struct Loop {
+    plant: Plant,
+    sensing: Sensing,
+    control: hwlv_cores::leg_control::LegControl,
+    pairing: hwlv_cores::leg_control::CommandPairing,
+    delay: hwlv_shells::direct::TargetDelay,
+}
+
+impl Loop {
+    fn new(c: &Config) -> Loop {
+        Loop {
+            plant: Plant::new(
+                c,
+                &Terrain::with_step(c.terrain.ground_size_m, 0.5, 0.08, 2.0),
+            )
+            .unwrap(),
+            sensing: Sensing::new(c),
+            control: hwlv_cores::leg_control::LegControl::new(c),
+            pairing: Default::default(),
+            delay: Default::default(),
         }
     }
+
+    /// One tick with `planner` planning.
+    fn tick(&mut self, planner: &mut GaitPlanner) {
+        let s = self.state();
+        let (cmds, _) = planner.step(&s);
+        self.answer(s, cmds);
+    }
+
+    /// The sensing state of this tick's readings.
+    fn state(&mut self) -> hwlv_protocol::SensingState {
+        self.sensing.step(&self.plant.sensors())
+    }
+
+    /// The rest of the tick: leg control answers `s` (with the commands planned from the state
+    /// before, as over zenoh) and the plant steps.
+    fn answer(&mut self, s: hwlv_protocol::SensingState, cmds: hwlv_protocol::LegCommands) {
+        self.pairing.push_state(s);
+        self.pairing.push_commands(cmds);
+        let (s, cmds) = self.pairing.answerable().unwrap();
+        let t = self.control.step(&s, &cmds, self.plant.time_step_s());
+        self.plant.set_targets(&self.delay.push(t.legs.clone()));
+        self.plant.step();
+    }
+
+    /// A new loop and planner, stepped until the first leg has climbed (hybrid force control)
+    /// for 300 ticks.
+    fn mid_first_climb(c: &Config) -> (Loop, GaitPlanner) {
+        let mut run = Loop::new(c);
+        let mut planner = GaitPlanner::new(c).unwrap();
+        let mut climbing_ticks = 0;
+        while climbing_ticks < 300 {
+            run.tick(&mut planner);
+            assert!(run.plant.sim_time_ns() < 60_000_000_000, "no climb by 60 s");
+            if planner.phase() == Phase::Climbing {
+                climbing_ticks += 1;
+            }
+        }
+        (run, planner)
+    }
+}
+
+/// A planner started without a saved state in the middle of a climb (its predecessor died with
+/// the first leg in the air) does not start over: it fails safe, lowers the leg that carries
+/// nothing to the ground, and holds the robot on four wheels.
+#[test]
+fn a_fresh_planner_mid_climb_lowers_the_free_leg_and_holds() {
+    let c = Config::default();
+    let (mut run, planner) = Loop::mid_first_climb(&c);
+    let free = planner.lifted().unwrap();
+    let mut fresh = GaitPlanner::new(&c).unwrap();
+    let weight = run.plant.model().total_weight_n();
+    let mut observer = hwlv_cores::metrics::ClimbObserver::new(weight, c.planner.max_tilt_deg);
+    for _ in 0..5000 {
+        run.tick(&mut fresh);
+        observer.observe(fresh.phase(), fresh.lifted(), &run.plant.truth());
+    }
+    assert_eq!(fresh.phase(), Phase::Failed);
+    let why = fresh.failure().unwrap();
+    assert!(
+        why.contains("started without a saved state")
+            && why.contains(&format!("{free} carries no load")),
+        "{why}"
+    );
+    let truth = run.plant.truth();
+    assert!(
+        truth.legs.iter().all(|l| l.contact.is_some()),
+        "all four wheels down: {:?}",
+        truth
+            .legs
+            .iter()
+            .map(|l| l.contact.is_some())
+            .collect::<Vec<_>>()
+    );
+    let m = observer.metrics();
+    assert_eq!(m.fall, None, "{m:?}");
+    assert!(m.min_mos_m.unwrap() >= c.planner.min_mos_m, "{m:?}");
+}
+
+#[test]
+fn a_planner_restored_mid_climb_plans_as_the_one_that_went_on() {
+    let c = Config::default();
+    let (mut run, mut planner) = Loop::mid_first_climb(&c);
     let snapshot = planner.snapshot();
     let mut restored = GaitPlanner::restore(&c, &snapshot).unwrap();
     let mut after_gap = GaitPlanner::restore(&c, &snapshot).unwrap();
     let mut reference = planner.clone();
     // The next state, and the same state 2 s later (the planner was down, the robot held).
-    let s = sensing.step(&plant.sensors());
+    let s = run.state();
     let mut later = s.clone();
     later.header.sim_time_ns += 2_000_000_000;
     let (expected, _) = reference.step(&s);
@@ -169,17 +243,12 @@ fn a_planner_restored_mid_climb_plans_as_the_one_that_went_on() {
     assert!(status.event.is_none(), "{:?}", status.event);
     // Tick for tick with the one that went on, through the rest of the climb of the leg.
     for _ in 0..3000 {
-        let s = sensing.step(&plant.sensors());
+        let s = run.state();
         let (a, sa) = planner.step(&s);
         let (b, sb) = restored.step(&s);
         assert_eq!(a.legs, b.legs, "at {} ns", s.header.sim_time_ns);
         assert_eq!((sa.phase, sa.lifted_leg), (sb.phase, sb.lifted_leg));
-        pairing.push_state(s);
-        pairing.push_commands(a);
-        let (s, cmds) = pairing.answerable().unwrap();
-        let t = control.step(&s, &cmds, dt);
-        plant.set_targets(&delay.push(t.legs.clone()));
-        plant.step();
+        run.answer(s, a);
     }
     assert_ne!(
         planner.phase(),

@@ -261,5 +261,9 @@ fn a_planner_restarted_mid_climb_without_its_state_holds_the_robot_and_ends_safe
     );
     let mos = report["min_mos_m"].as_f64().unwrap();
     assert!(mos > 0.02, "MoS {mos}");
+    eprintln!(
+        "ended at {:.3} s of sim: {reason}; least MoS {mos:.3} m",
+        report["sim_time_s"].as_f64().unwrap()
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

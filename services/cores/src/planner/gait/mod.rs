@@ -348,6 +348,11 @@ impl GaitPlanner {
         self.state.phase()
     }
 
+    /// The leg lifted for its climb (or being lowered after a failure), if any.
+    pub fn lifted(&self) -> Option<LegId> {
+        self.lifted
+    }
+
     pub fn events(&self) -> &[PhaseEvent] {
         &self.events
     }
