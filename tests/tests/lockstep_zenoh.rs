@@ -190,6 +190,7 @@ async fn a_planner_that_starts_late_costs_no_tick() {
                 Clock::lockstep(max_wait),
                 &Interrupt::new(),
                 &None,
+                hwlv_shells::clock::Progress::Off,
             )
             .await;
             (r, plant_s)

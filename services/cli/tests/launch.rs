@@ -261,8 +261,16 @@ fn a_planner_restarted_mid_climb_without_its_state_holds_the_robot_and_ends_safe
     );
     let mos = report["min_mos_m"].as_f64().unwrap();
     assert!(mos > 0.02, "MoS {mos}");
+    // The plant's progress, a line a second, under its name.
+    let progress = log
+        .lines()
+        .filter(|l| l.starts_with("plant | ") && l.contains("legs climbed, "))
+        .count();
+    assert!(progress >= 3, "{progress} progress lines: {log}");
+    // The last one, at the end of the run, in the phase the run ended in.
+    assert!(log.contains(" s of sim, failed ("), "{log}");
     eprintln!(
-        "ended at {:.3} s of sim: {reason}; least MoS {mos:.3} m",
+        "ended at {:.3} s of sim: {reason}; least MoS {mos:.3} m; {progress} progress lines",
         report["sim_time_s"].as_f64().unwrap()
     );
     let _ = std::fs::remove_dir_all(&dir);

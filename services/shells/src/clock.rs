@@ -219,6 +219,9 @@ impl LockstepWait<'_> {
     }
 }
 
+/// How often the plant shows its progress, wall time.
+const PROGRESS_EVERY: Duration = Duration::from_secs(1);
+
 /// How long a lockstep plant waits for an answer before it sends a barrier round the loop.
 pub const BARRIER_AFTER: Duration = Duration::from_millis(2);
 
@@ -250,8 +253,68 @@ pub enum Clock {
     Realtime,
 }
 
+/// How the plant shows its progress on stderr while it runs, about once a second of wall time:
+/// sim time, phase, legs climbed and the real-time factor.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Progress {
+    /// Nothing.
+    #[default]
+    Off,
+    /// A line each time (for a log: `hwlv launch` prefixes it with the service's name).
+    Lines,
+    /// One line rewritten in place (for a terminal), ended when the run ends.
+    Live,
+}
+
+impl Progress {
+    /// `Live` on a terminal, else `fallback`.
+    pub fn on_terminal_else(fallback: Progress) -> Progress {
+        use std::io::IsTerminal;
+        if std::io::stderr().is_terminal() {
+            Progress::Live
+        } else {
+            fallback
+        }
+    }
+
+    fn show(self, line: &str) {
+        match self {
+            Progress::Off => {}
+            Progress::Lines => eprintln!("{line}"),
+            // Back to the line's start, the text, and the rest of the line cleared.
+            Progress::Live => eprint!("\r{line}\x1b[K"),
+        }
+    }
+
+    fn end(self) {
+        if self == Progress::Live {
+            eprintln!();
+        }
+    }
+}
+
+/// One progress line: `42.0 s of sim, climbing (leg2), 1 of 4 legs climbed, 4.1× real time`.
+fn progress_line(
+    report: &RunReport,
+    lifted: Option<proto::LegId>,
+    sim_s: f64,
+    wall_s: f64,
+) -> String {
+    let phase = match lifted {
+        Some(leg) => format!("{} ({leg})", report.final_phase),
+        None => report.final_phase.to_string(),
+    };
+    format!(
+        "{sim_s:.1} s of sim, {phase}, {} of 4 legs climbed, {:.1}× real time",
+        report.legs_climbed,
+        sim_s / wall_s.max(1e-9)
+    )
+}
+
 /// The plant service: steps, publishes readings and truth, applies the joint targets, at the
-/// pace of `clock`, until the planner reports the end or `seconds` of sim time pass.
+/// pace of `clock`, until the planner reports the end or `seconds` of sim time pass, showing
+/// its `progress`.
+#[allow(clippy::too_many_arguments)]
 pub async fn run_plant(
     session: &zenoh::Session,
     config: &Config,
@@ -260,6 +323,7 @@ pub async fn run_plant(
     clock: Clock,
     interrupt: &Interrupt,
     faults: &FaultLayer,
+    progress: Progress,
 ) -> anyhow::Result<RunReport> {
     let robot = proto::RobotId::new(config.robot.id.clone())?;
     let key = |s: proto::Stream| s.key(&robot);
@@ -324,6 +388,7 @@ pub async fn run_plant(
     let watchdog = Duration::from_secs_f64(config.servo.watchdog_s);
     let mut last_targets_at = Instant::now();
     let wall = Instant::now();
+    let mut shown = wall;
     let dt = config.sim.time_step_s;
     let steps = (seconds / dt).round() as u64;
     let mut pace = tokio::time::interval(Duration::from_secs_f64(dt));
@@ -475,6 +540,16 @@ pub async fn run_plant(
         if let proto::Message::GroundTruth(t) = &truth {
             observer.observe(report.final_phase, lifted, t);
         }
+        if progress != Progress::Off && shown.elapsed() >= PROGRESS_EVERY {
+            shown = Instant::now();
+            let sim_s = plant.sim_time_ns() as f64 * 1e-9;
+            progress.show(&progress_line(
+                &report,
+                lifted,
+                sim_s,
+                wall.elapsed().as_secs_f64(),
+            ));
+        }
         if matches!(
             report.final_phase,
             proto::Phase::Done | proto::Phase::Failed
@@ -487,6 +562,11 @@ pub async fn run_plant(
         }
     }
     report.wall_time_s = wall.elapsed().as_secs_f64();
+    if progress != Progress::Off && report.wall_time_s >= PROGRESS_EVERY.as_secs_f64() {
+        let sim_s = plant.sim_time_ns() as f64 * 1e-9;
+        progress.show(&progress_line(&report, lifted, sim_s, report.wall_time_s));
+        progress.end();
+    }
     // The logger gets every tick.
     for out in [&sensors_out, &truth_out] {
         hand_over_batch(out, true)?;
@@ -553,6 +633,22 @@ impl OutageLog {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_progress_line_says_sim_time_phase_legs_and_pace() {
+        let mut report = RunReport::new();
+        report.final_phase = proto::Phase::Climbing;
+        report.legs_climbed = 1;
+        assert_eq!(
+            progress_line(&report, Some(proto::LegId::Leg2), 42.0, 10.0),
+            "42.0 s of sim, climbing (leg2), 1 of 4 legs climbed, 4.2× real time"
+        );
+        report.final_phase = proto::Phase::Driving;
+        assert_eq!(
+            progress_line(&report, None, 3.0, 2.0),
+            "3.0 s of sim, driving, 1 of 4 legs climbed, 1.5× real time"
+        );
+    }
 
     #[tokio::test]
     async fn the_plant_starts_once_the_loop_services_have_their_tokens() {

@@ -10,7 +10,7 @@ use hwlv_model::Config;
 use hwlv_protocol as proto;
 use hwlv_sim::Terrain;
 
-use crate::clock::{run_plant, Clock};
+use crate::clock::{run_plant, Clock, Progress};
 use crate::net::{open_loopback_mesh, MeshLink};
 use crate::recording::RecordingLogger;
 use crate::report::RunReport;
@@ -62,15 +62,18 @@ pub struct InProcess {
     pub clock: Clock,
     /// The link between the sessions.
     pub link: MeshLink,
+    /// How the plant shows its progress on stderr.
+    pub progress: Progress,
 }
 
 impl InProcess {
-    /// `seconds` at the pace of `clock`, on the default link.
+    /// `seconds` at the pace of `clock`, on the default link, without progress.
     pub fn new(seconds: f64, clock: Clock) -> InProcess {
         InProcess {
             seconds,
             clock,
             link: MeshLink::default(),
+            progress: Progress::Off,
         }
     }
 }
@@ -111,8 +114,7 @@ pub async fn run_in_process(
             config: plant_config,
             terrain,
         },
-        run.seconds,
-        run.clock,
+        &run,
         interrupt,
         faults,
     )
@@ -137,15 +139,15 @@ pub struct PlantWorld<'a> {
     pub terrain: &'a Terrain,
 }
 
-/// Runs one robot (`config.robot.id`) on `sessions` as [`run_in_process`] does, and closes them:
-/// several robots may share one network, each with its own id. The controllers run on
-/// `config`, the plant on `world`.
+/// Runs one robot (`config.robot.id`) on `sessions` as [`run_in_process`] does (for `run`'s
+/// time, pace and progress; its link is the sessions'), and closes them: several robots may
+/// share one network, each with its own id. The controllers run on `config`, the plant on
+/// `world`.
 pub async fn run_robot(
     sessions: RobotSessions,
     config: &Config,
     world: PlantWorld<'_>,
-    seconds: f64,
-    clock: Clock,
+    run: &InProcess,
     interrupt: &Interrupt,
     faults: &FaultLayer,
 ) -> anyhow::Result<(RunReport, LoggerCounts)> {
@@ -185,10 +187,11 @@ pub async fn run_robot(
         &plant_s,
         world.config,
         world.terrain,
-        seconds,
-        clock,
+        run.seconds,
+        run.clock,
         interrupt,
         faults,
+        run.progress,
     )
     .await;
     // The answers in flight come; then the others stop, each handing the logger its last log

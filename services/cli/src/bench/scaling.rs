@@ -80,8 +80,7 @@ pub(super) async fn robots_on_one_network(
                         config: &c,
                         terrain: &terrain,
                     },
-                    seconds,
-                    clock,
+                    &hwlv_shells::in_process::InProcess::new(seconds, clock),
                     &stop,
                     &None,
                 )

@@ -116,8 +116,12 @@ pub fn run(cli: &Cli, args: &ClimbArgs, out: &mut dyn Write) -> Result<(), CliEr
     let interrupt = Interrupt::new();
     let (report, logged) = runtime()?.block_on(async {
         interrupt.on_signals()?;
+        // On a terminal, one live line of the run's progress; piped, the report alone.
         let run = InProcess {
             link: args.mesh,
+            progress: hwlv_shells::clock::Progress::on_terminal_else(
+                hwlv_shells::clock::Progress::Off,
+            ),
             ..InProcess::new(sc.seconds, pace)
         };
         run_in_process(&config, &plant, &terrain, run, logger, &interrupt, &faults).await

@@ -21,7 +21,7 @@ use super::common::{runtime, Scenario};
 use super::{bad_input, load_config, Cli, CliError};
 use hwlv_cores::logger::Logger;
 use hwlv_shells::checkpoint::SavedState;
-use hwlv_shells::clock::run_plant;
+use hwlv_shells::clock::{run_plant, Progress};
 use hwlv_shells::in_process::Interrupt;
 use hwlv_shells::net::{session_config, Mode};
 use hwlv_shells::recording::open_recorder;
@@ -232,6 +232,9 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
                 let terrain = terrain.as_ref().ok_or_else(|| anyhow!("no terrain"))?;
                 let interrupt = Interrupt::new();
                 interrupt.on_signals()?;
+                // A line a second in a log (`hwlv launch` prefixes it), one live line on a
+                // terminal.
+                let progress = Progress::on_terminal_else(Progress::Lines);
                 let mut report = run_plant(
                     &session,
                     &plant,
@@ -240,6 +243,7 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
                     pace,
                     &interrupt,
                     &faults,
+                    progress,
                 )
                 .await?;
                 // What this process's layer did (to the readings and the truth it sent).
