@@ -34,7 +34,8 @@ impl GaitPlanner {
                 return brake;
             }
             let names: Vec<String> = unloaded.iter().map(LegId::to_string).collect();
-            format!("{} carries no load", names.join(", "))
+            let verb = if names.len() == 1 { "carries" } else { "carry" };
+            format!("{} {verb} no load", names.join(", "))
         } else if hi - lo > g.min_step_m {
             let raised: Vec<String> = LegId::ALL
                 .into_iter()
