@@ -152,8 +152,8 @@ fn open_frame(bytes: &[u8]) -> Result<Frame<'_>, DecodeError> {
     if found != computed {
         return Err(DecodeError::ChecksumMismatch { found, computed });
     }
-    let mut r = Reader::new(framed);
-    r.take(6, f::frame::VERSION)?;
+    // On from the kind byte, within the bytes the checksum covered.
+    let mut r = Reader::new(&framed[r.pos()..]);
     let code = r.u8(f::frame::KIND)?;
     let kind = MessageKind::from_code(code).ok_or(DecodeError::UnknownKind(code))?;
     let reserved = r.u8(f::frame::RESERVED)?;

@@ -13,7 +13,7 @@ mod common;
 /// A frame's content: its bytes before the checksum.
 fn content(msg: &Message) -> Vec<u8> {
     let mut bytes = encode(msg);
-    bytes.truncate(bytes.len() - CHECKSUM_LEN);
+    common::unseal(&mut bytes);
     bytes
 }
 
@@ -24,7 +24,7 @@ fn frame(msg: impl Into<Message>) -> Vec<u8> {
 /// The content with its checksum after it: a whole frame.
 fn sealed(content: &[u8]) -> Vec<u8> {
     let mut bytes = content.to_vec();
-    bytes.extend_from_slice(&checksum(content).to_le_bytes());
+    common::seal(&mut bytes);
     bytes
 }
 

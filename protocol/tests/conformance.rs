@@ -28,9 +28,10 @@ fn broken() -> Vec<(Vec<u8>, &'static str)> {
     let body = |f: &[u8]| 29 + usize::from(f[12]);
     // The edit is made to the frame's content (before the checksum), which is then resealed.
     let edited = |f: &Vec<u8>, edit: &dyn Fn(&mut Vec<u8>)| {
-        let mut f = f[..f.len() - CHECKSUM_LEN].to_vec();
+        let mut f = f.clone();
+        common::unseal(&mut f);
         edit(&mut f);
-        f.extend_from_slice(&checksum(&f).to_le_bytes());
+        common::seal(&mut f);
         f
     };
     let mut corrupted = sensing.clone();

@@ -372,7 +372,7 @@ proptest! {
         bytes.extend_from_slice(&u32::try_from(payload.len()).unwrap().to_le_bytes());
         bytes.extend_from_slice(&payload);
         // Sealed with a valid checksum, so that the body is what the decoder judges.
-        bytes.extend_from_slice(&checksum(&bytes).to_le_bytes());
+        common::seal(&mut bytes);
         check_any_input(&bytes)?;
     }
 
@@ -388,7 +388,7 @@ proptest! {
         let examples = common::variant_examples();
         let mut bytes = encode(&examples[index % examples.len()]);
         if resealed {
-            bytes.truncate(bytes.len() - CHECKSUM_LEN);
+            common::unseal(&mut bytes);
         }
         for m in &mutations {
             apply(&mut bytes, m);
@@ -398,7 +398,7 @@ proptest! {
             bytes[8..12].copy_from_slice(&len.to_le_bytes());
         }
         if resealed {
-            bytes.extend_from_slice(&checksum(&bytes).to_le_bytes());
+            common::seal(&mut bytes);
         }
         check_any_input(&bytes)?;
     }
@@ -409,11 +409,11 @@ proptest! {
         mutations in prop::collection::vec(mutation(), 1..3),
     ) {
         let mut bytes = encode(&msg);
-        bytes.truncate(bytes.len() - CHECKSUM_LEN);
+        common::unseal(&mut bytes);
         for m in &mutations {
             apply(&mut bytes, m);
         }
-        bytes.extend_from_slice(&checksum(&bytes).to_le_bytes());
+        common::seal(&mut bytes);
         check_any_input(&bytes)?;
     }
 }

@@ -24,6 +24,17 @@ pub fn golden_path(kind: MessageKind) -> std::path::PathBuf {
         .join(format!("{kind}.hex"))
 }
 
+/// Takes the checksum off the end of a frame: what is left is its content, for a test to edit.
+pub fn unseal(frame: &mut Vec<u8>) {
+    frame.truncate(frame.len().saturating_sub(CHECKSUM_LEN));
+}
+
+/// Appends the checksum of `content`: a whole frame again, judged on what the test changed.
+pub fn seal(content: &mut Vec<u8>) {
+    let sum = checksum(content);
+    content.extend_from_slice(&sum.to_le_bytes());
+}
+
 /// The bytes of a hex text (whitespace between the digits, as in the golden files, ignored).
 pub fn from_hex(text: &str) -> Vec<u8> {
     let digits: Vec<u8> = text.bytes().filter(|b| !b.is_ascii_whitespace()).collect();

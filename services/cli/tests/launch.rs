@@ -165,24 +165,39 @@ impl Launched {
     }
 }
 
-#[test]
-fn services_killed_mid_climb_are_restarted_and_the_climb_succeeds() {
-    let dir = std::env::temp_dir().join(format!("hwlv-launch-{}", std::process::id()));
+/// Launches the tests' host for `seconds` of a 0.08 m climb (the planner saving its state to
+/// `planner_state`) in its own run directory, named after `name`, kills each of `victims` while
+/// its turn's leg climbs ([`Launched::kill_while_climbing`], watching the planner's status
+/// through the router as any client on the network could), and waits for the end: the run
+/// directory, the exit status, the report and the log.
+fn launch_and_kill(
+    name: &str,
+    seconds: u32,
+    planner_state: Option<&str>,
+    victims: &[&str],
+) -> (
+    std::path::PathBuf,
+    std::process::ExitStatus,
+    serde_json::Value,
+    String,
+) {
+    let dir = std::env::temp_dir().join(format!("hwlv-{name}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let port = free_port();
-    let file = launch_file(
-        &dir,
-        port,
-        r#""--step-height", "0.08", "--seconds", "400", "--json""#,
-        Some("planner.json"),
-    );
+    let plant_args = format!(r#""--step-height", "0.08", "--seconds", "{seconds}", "--json""#);
+    let file = launch_file(&dir, port, &plant_args, planner_state);
     let mut launched = start_launch(&file, &dir);
-    // Watch the planner's status through the router, as any client on the network could.
     let watch = watch_status(&format!("tcp/127.0.0.1:{port}"));
+    launched.kill_while_climbing(&watch.rx, victims);
+    let (status, report, log) = launched.finish();
+    (dir, status, report, log)
+}
+
+#[test]
+fn services_killed_mid_climb_are_restarted_and_the_climb_succeeds() {
     // Kill one service while each of the first three legs presses the face.
     let victims = ["leg_control", "sensing", "planner"];
-    launched.kill_while_climbing(&watch.rx, &victims);
-    let (status, report, log) = launched.finish();
+    let (dir, status, report, log) = launch_and_kill("launch", 400, Some("planner.json"), &victims);
     assert!(status.success(), "{report}\n{log}");
     eprintln!(
         "{}",
@@ -237,20 +252,8 @@ fn services_killed_mid_climb_are_restarted_and_the_climb_succeeds() {
 #[test]
 fn a_planner_restarted_mid_climb_without_its_state_holds_the_robot_and_ends_safe() {
     // No state file: the relaunched planner cannot resume. It sees a leg in the air, lowers it,
-    // and ends the run failed on four wheels, where a planner starting over would drive on.
-    let dir = std::env::temp_dir().join(format!("hwlv-launch-fresh-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let port = free_port();
-    let file = launch_file(
-        &dir,
-        port,
-        r#""--step-height", "0.08", "--seconds", "200", "--json""#,
-        None,
-    );
-    let mut launched = start_launch(&file, &dir);
-    let watch = watch_status(&format!("tcp/127.0.0.1:{port}"));
-    launched.kill_while_climbing(&watch.rx, &["planner"]);
-    let (_, report, log) = launched.finish();
+    // and ends the run failed, not fallen, where a planner starting over would drive on.
+    let (dir, _, report, log) = launch_and_kill("launch-fresh", 200, None, &["planner"]);
     assert_eq!(report["success"], false, "{report}");
     assert!(report["fell"].is_null(), "{report}");
     assert_eq!(report["legs_climbed"], 0, "{report}");
