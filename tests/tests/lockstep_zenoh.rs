@@ -12,7 +12,7 @@ use hwlv_shells::direct::run_direct;
 use hwlv_shells::in_process::{run_in_process, InProcess, Interrupt};
 use hwlv_shells::recording::{open_recorder, RecordingLogger};
 use hwlv_sim::Terrain;
-use hwlv_viewer::Sink;
+use hwlv_viewer::{FileMode, Sink};
 
 /// The services over zenoh in one process, within `bound_s` seconds of wall time.
 async fn in_process(
@@ -56,7 +56,13 @@ async fn distributed_lockstep_matches_the_direct_loop() {
     let dir = std::env::temp_dir().join(format!("hwlv-lockstep-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let rrd = dir.join("lockstep.rrd");
-    let recorder = open_recorder(&c, &robot, &terrain, &[Sink::File(rrd.clone())]).unwrap();
+    let recorder = open_recorder(
+        &c,
+        &robot,
+        &terrain,
+        &[Sink::File(rrd.clone(), FileMode::Replace)],
+    )
+    .unwrap();
     let (report, logged) = in_process(
         &c,
         &terrain,

@@ -74,16 +74,34 @@ pub struct LegPeaks {
     pub fz_max_n: f64,
 }
 
-/// What a recording holds.
+/// One file of a recording set.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Segment {
+    pub path: PathBuf,
+    pub bytes: u64,
+    /// Its writer closed it (its footer is there).
+    pub complete: bool,
+    /// The ticks of its first and last rows (`None` for a segment without rows).
+    pub first_tick: Option<i64>,
+    pub last_tick: Option<i64>,
+}
+
+/// What a recording holds: the file named and the segments a restarted logger wrote beside it
+/// (`climb.1.rrd`, …), read as one.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Inspection {
     pub path: PathBuf,
+    /// Bytes of every segment together.
     pub bytes: u64,
     /// The Rerun version that wrote it.
     pub rerun_version: String,
-    /// The writer closed it (its footer is there); a recording cut short by a crash is still
-    /// readable up to its last complete message, with `complete: false`.
+    /// The writer of the last segment closed it (its footer is there); a recording cut short by
+    /// a crash is still readable up to its last complete message, with `complete: false`.
     pub complete: bool,
+    /// The files of the set in order, the named one first.
+    pub segments: Vec<Segment>,
+    /// Ticks no segment holds between the first and the last (a logger's restart), in order.
+    pub gaps: Vec<(i64, i64)>,
     /// Sim time from the first to the last row, s.
     pub duration_s: f64,
     /// Ticks from the first to the last row.
@@ -98,9 +116,10 @@ pub struct Inspection {
     pub mos_series: Vec<(f64, f64)>,
     /// Per leg (entity name `leg1`…), from the `fx` and `fz` plots.
     pub peak_forces: BTreeMap<String, LegPeaks>,
-    /// What the logger received per stream (its last count).
+    /// What the logger received per stream (its last count; over a set, each segment's
+    /// logger's summed).
     pub received: BTreeMap<String, u64>,
-    /// Payloads the logger refused (its last count).
+    /// Payloads the logger refused (its last count, summed over the set).
     pub refused: u64,
 }
 
@@ -115,9 +134,11 @@ struct Reader {
     phases: Vec<PhaseLine>,
     mos: Vec<(f64, f64)>,
     peaks: BTreeMap<String, LegPeaks>,
-    /// (tick, value) of the latest count per stream.
+    /// (tick, value) of the latest count per stream, in the segment being read.
     received: BTreeMap<String, (i64, u64)>,
     refused: (i64, u64),
+    /// The first and last tick of the segment being read.
+    segment_ticks: Option<(i64, i64)>,
 }
 
 fn scalar_component() -> rerun::ComponentIdentifier {
@@ -157,6 +178,10 @@ impl Reader {
         for t in &ticks {
             self.first_tick = Some(self.first_tick.map_or(*t, |f| f.min(*t)));
             self.last_tick = Some(self.last_tick.map_or(*t, |l| l.max(*t)));
+            self.segment_ticks = Some(
+                self.segment_ticks
+                    .map_or((*t, *t), |(f, l)| (f.min(*t), l.max(*t))),
+            );
         }
         for s in &secs {
             self.first_s = Some(self.first_s.map_or(*s, |f| f.min(*s)));
@@ -229,18 +254,128 @@ impl Reader {
     }
 }
 
-/// Reads `path` and summarises it. A file that ends inside a message is an error unless
-/// `allow_partial`; one that ends between messages without its footer (its writer was killed)
-/// is read, with `complete: false`.
+/// Reads `path`, with the segments beside it, and summarises them as one recording. A file
+/// that ends inside a message is an error unless `allow_partial`; one that ends between
+/// messages without its footer (its writer was killed) is read, with `complete: false`. A
+/// segment before the last was cut short by its logger's restart: it is read up to its last
+/// whole message.
 pub fn inspect(path: &Path, allow_partial: bool) -> Result<Inspection, InspectError> {
+    let mut paths = crate::segments::segment_paths(path);
+    if paths.is_empty() {
+        paths.push(path.to_owned());
+    }
+    let mut r = Reader::default();
+    let mut segments = Vec::new();
+    let mut received: BTreeMap<String, u64> = BTreeMap::new();
+    let mut refused = 0;
+    let mut rerun_version = String::new();
+    let mut recording = None;
+    for (i, p) in paths.iter().enumerate() {
+        let last = i + 1 == paths.len();
+        let (file, len) = open(p)?;
+        let mut reader = BufReader::new(file);
+        let version = check_header(p, &mut reader)?;
+        let (complete, id) = read_segment(p, reader, len, allow_partial || !last, &mut r)?;
+        if recording.get_or_insert_with(|| id.clone()) != &id {
+            return Err(InspectError::Corrupt {
+                path: p.clone(),
+                at_byte: 0,
+                len,
+                reason: format!(
+                    "a segment of another recording than `{}` ({id}, not {})",
+                    path.display(),
+                    recording.unwrap_or_default()
+                ),
+            });
+        }
+        rerun_version = version;
+        for (k, (_, n)) in std::mem::take(&mut r.received) {
+            *received.entry(k).or_default() += n;
+        }
+        refused += std::mem::take(&mut r.refused).1;
+        let ticks = r.segment_ticks.take();
+        segments.push(Segment {
+            path: p.clone(),
+            bytes: len,
+            complete,
+            first_tick: ticks.map(|t| t.0),
+            last_tick: ticks.map(|t| t.1),
+        });
+    }
+    let gaps = segments
+        .windows(2)
+        .filter_map(|w| match (w[0].last_tick, w[1].first_tick) {
+            (Some(a), Some(b)) if b > a + 1 => Some((a + 1, b - 1)),
+            _ => None,
+        })
+        .collect();
+    r.mos.sort_by(|a, b| a.0.total_cmp(&b.0));
+    Ok(Inspection {
+        path: path.to_owned(),
+        bytes: segments.iter().map(|s| s.bytes).sum(),
+        rerun_version,
+        complete: segments.last().is_some_and(|s| s.complete),
+        segments,
+        gaps,
+        duration_s: r.last_s.unwrap_or(0.0) - r.first_s.unwrap_or(0.0),
+        first_tick: r.first_tick.unwrap_or(0),
+        last_tick: r.last_tick.unwrap_or(0),
+        entities: r.entities,
+        phases: {
+            let mut ph = r.phases;
+            ph.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+            ph
+        },
+        min_mos_m: r.mos.iter().map(|m| m.1).reduce(f64::min),
+        mos_series: r.mos,
+        peak_forces: r.peaks,
+        received,
+        refused,
+    })
+}
+
+/// The recording id of the hwlv recording in `path` (from its first store info), which the
+/// later segments of its set carry too.
+pub fn recording_id(path: &Path) -> Result<String, InspectError> {
+    let (file, _) = open(path)?;
+    let mut reader = BufReader::new(file);
+    check_header(path, &mut reader)?;
+    let messages =
+        re_log_encoding::DecoderApp::decode_eager(reader).map_err(|e| InspectError::NotAnRrd {
+            path: path.to_owned(),
+            reason: e.to_string(),
+        })?;
+    for msg in messages {
+        let Ok(msg) = msg else { break };
+        if let Some(id) = hwlv_recording(&msg) {
+            return Ok(id);
+        }
+    }
+    Err(InspectError::Empty {
+        path: path.to_owned(),
+    })
+}
+
+fn open(path: &Path) -> Result<(std::fs::File, u64), InspectError> {
     let file = std::fs::File::open(path).map_err(|e| InspectError::Io {
         path: path.to_owned(),
         reason: e.to_string(),
     })?;
     let len = file.metadata().map(|m| m.len()).unwrap_or(0);
-    let mut reader = BufReader::new(file);
-    let version = check_header(path, &mut reader)?;
-    inspect_reader(path, reader, len, allow_partial, version)
+    Ok((file, len))
+}
+
+/// The recording id of a store info of an hwlv recording.
+fn hwlv_recording(msg: &LogMsg) -> Option<String> {
+    match msg {
+        LogMsg::SetStoreInfo(info)
+            if info.info.store_id.kind() == StoreKind::Recording
+                && info.info.application_id().as_str() == crate::record::APP_ID =>
+        {
+            Some(info.info.store_id.recording_id().as_str().to_string())
+        }
+        _ => None,
+    }
 }
 
 /// The stream header: Rerun's magic bytes and the version that wrote the file (read with the
@@ -286,21 +421,22 @@ fn check_header(
         .map(|_| version.to_string())
 }
 
-fn inspect_reader(
+/// Reads one segment into `r`: whether its writer closed it, and its recording id.
+fn read_segment(
     path: &Path,
     reader: BufReader<impl Read>,
     len: u64,
     allow_partial: bool,
-    rerun_version: String,
-) -> Result<Inspection, InspectError> {
+    r: &mut Reader,
+) -> Result<(bool, String), InspectError> {
     let p = || path.to_owned();
     let mut messages =
         re_log_encoding::DecoderApp::decode_eager(reader).map_err(|e| InspectError::NotAnRrd {
             path: p(),
             reason: e.to_string(),
         })?;
-    let mut r = Reader::default();
     let mut recordings = std::collections::HashSet::new();
+    let mut id = None;
     #[allow(clippy::while_let_on_iterator)] // the loop reads the decoder's position
     while let Some(msg) = messages.next() {
         let msg = msg.map_err(|e| InspectError::Corrupt {
@@ -311,11 +447,9 @@ fn inspect_reader(
         })?;
         match &msg {
             LogMsg::SetStoreInfo(info) => {
-                let info = &info.info;
-                if info.store_id.kind() == StoreKind::Recording
-                    && info.application_id().as_str() == crate::record::APP_ID
-                {
-                    recordings.insert(info.store_id.clone());
+                if let Some(rid) = hwlv_recording(&msg) {
+                    id.get_or_insert(rid);
+                    recordings.insert(info.info.store_id.clone());
                 }
             }
             LogMsg::ArrowMsg(store, arrow) => {
@@ -333,9 +467,9 @@ fn inspect_reader(
             LogMsg::BlueprintActivationCommand(_) => {}
         }
     }
-    if recordings.is_empty() {
+    let Some(id) = id else {
         return Err(InspectError::Empty { path: p() });
-    }
+    };
     let processed = messages.num_bytes_processed();
     let complete = messages
         .rrd_manifests()
@@ -358,25 +492,5 @@ fn inspect_reader(
             });
         }
     }
-    r.mos.sort_by(|a, b| a.0.total_cmp(&b.0));
-    Ok(Inspection {
-        path: p(),
-        bytes: len,
-        rerun_version,
-        complete,
-        duration_s: r.last_s.unwrap_or(0.0) - r.first_s.unwrap_or(0.0),
-        first_tick: r.first_tick.unwrap_or(0),
-        last_tick: r.last_tick.unwrap_or(0),
-        entities: r.entities,
-        phases: {
-            let mut ph = r.phases;
-            ph.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
-            ph
-        },
-        min_mos_m: r.mos.iter().map(|m| m.1).reduce(f64::min),
-        mos_series: r.mos,
-        peak_forces: r.peaks,
-        received: r.received.into_iter().map(|(k, v)| (k, v.1)).collect(),
-        refused: r.refused.1,
-    })
+    Ok((complete, id))
 }

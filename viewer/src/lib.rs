@@ -6,22 +6,26 @@
 //! [`record_envelope`] a robustness envelope.
 
 pub mod envelope;
+mod file_sink;
 mod inspect;
 mod layout;
 mod record;
 mod scene;
+mod segments;
 mod sweep;
 
 pub use envelope::{record_envelope, EnvelopeAxis, EnvelopeCase, Outcome};
 pub use inspect::{
-    inspect, EntityRows, InspectError, Inspection, LegPeaks, PhaseLine, RERUN_VERSION,
+    inspect, recording_id, EntityRows, InspectError, Inspection, LegPeaks, PhaseLine, Segment,
+    RERUN_VERSION,
 };
 pub use layout::{all_entity_paths, EntityPath, Layout, FORCE_PLOT_AXES};
 pub use record::{
-    RecordError, Recorder, RecorderOptions, Sink, APP_ID, DEFAULT_VIEWER_URL, RECEIVED_PREFIX,
-    REFUSED_ENTITY, SIM_TIME_TIMELINE, TICK_TIMELINE,
+    FileMode, RecordError, Recorder, RecorderOptions, Sink, APP_ID, DEFAULT_VIEWER_URL,
+    RECEIVED_PREFIX, REFUSED_ENTITY, SIM_TIME_TIMELINE, TICK_TIMELINE,
 };
 pub use scene::{RobotScene, TerrainBox, WheelVisual, CAPSULE_LINKS};
+pub use segments::{segment_path, segment_paths};
 pub use sweep::{
     record_sweep, SweepPoint, STEP_HEIGHT_TIMELINE, SWEEP_CLIMB_TIME, SWEEP_LOAD, SWEEP_MIN_MOS,
     SWEEP_SUCCESS, SWEEP_TABLE,

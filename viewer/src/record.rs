@@ -9,13 +9,14 @@
 //! Two timelines: `tick` (the plant tick, `sim_time / dt`) and `sim_time` (seconds).
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use rerun::{RecordingStream, TimeColumn};
 
 use hwlv_protocol::{self as proto, LegId, Link};
 
+use crate::file_sink::{CheckedFile, Failure};
 use crate::layout::{Layout, FORCE_PLOT_AXES};
 use crate::scene::{RobotScene, TerrainBox, WheelVisual, CAPSULE_LINKS};
 
@@ -36,10 +37,24 @@ pub const DEFAULT_VIEWER_URL: &str = "rerun+http://127.0.0.1:9876/proxy";
 /// Where a recording goes.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum Sink {
-    /// An .rrd file.
-    File(PathBuf),
+    /// An .rrd file, claimed as the mode says.
+    File(PathBuf, FileMode),
     /// A running viewer (a `rerun+http://…/proxy` URL).
     Viewer(String),
+}
+
+/// How a recording claims its file: a recording is never written over unless asked to.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum FileMode {
+    /// A new file; one that exists already is refused and left as it is.
+    #[default]
+    New,
+    /// Replace the file if it exists.
+    Replace,
+    /// The next segment of the recording set that starts at the path (a logger restarted in the
+    /// same run): the path itself while it does not exist, else the first free `stem.N.rrd`
+    /// after the last segment, under the first segment's recording id.
+    NextSegment,
 }
 
 /// Why a recording could not be started or written.
@@ -47,12 +62,62 @@ pub enum Sink {
 pub enum RecordError {
     #[error("cannot write the recording `{path}`: {reason}")]
     File { path: PathBuf, reason: String },
+    #[error(
+        "the recording `{path}` exists already and is left as it is (--force replaces it; or \
+         write to another file)"
+    )]
+    Exists { path: PathBuf },
+    #[error("cannot continue the recording set of `{path}`: {reason}")]
+    Segment { path: PathBuf, reason: String },
     #[error("cannot stream to the viewer at `{url}`: {reason}")]
     Viewer { url: String, reason: String },
     #[error("a recording needs at least one sink (a file or a viewer)")]
     NoSink,
     #[error("rerun: {0}")]
     Rerun(String),
+}
+
+/// The file a recording writes for `path` in `mode`, and the recording id it continues (a later
+/// segment's). A new file is created here, so that two writers cannot both claim it.
+fn claim(path: &Path, mode: FileMode) -> Result<(PathBuf, Option<String>), RecordError> {
+    let create_new = |p: &Path| {
+        std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(p)
+            .map(|_| ())
+            .map_err(|e| match e.kind() {
+                std::io::ErrorKind::AlreadyExists => RecordError::Exists { path: p.into() },
+                _ => RecordError::File {
+                    path: p.into(),
+                    reason: e.to_string(),
+                },
+            })
+    };
+    match mode {
+        FileMode::Replace => Ok((path.into(), None)),
+        FileMode::New => {
+            // A segment left beside it would join this recording's set.
+            let segment = crate::segments::segment_path(path, 1);
+            if segment.exists() && !path.exists() {
+                return Err(RecordError::Exists { path: segment });
+            }
+            create_new(path).map(|()| (path.into(), None))
+        }
+        FileMode::NextSegment => {
+            let set = crate::segments::segment_paths(path);
+            let Some(first) = set.first() else {
+                return create_new(path).map(|()| (path.into(), None));
+            };
+            let id = crate::inspect::recording_id(first).map_err(|e| RecordError::Segment {
+                path: path.into(),
+                reason: e.to_string(),
+            })?;
+            let next = crate::segments::segment_path(path, set.len());
+            create_new(&next)?;
+            Ok((next, Some(id)))
+        }
+    }
 }
 
 pub(crate) fn rerun_err(e: impl std::fmt::Display) -> RecordError {
@@ -267,6 +332,8 @@ const TERRAIN_COLOUR: [u8; 3] = [170, 160, 140];
 /// Writes one robot's messages into a Rerun recording.
 pub struct Recorder {
     rec: RecordingStream,
+    /// The files written, as claimed (a segment's own path), each with its first write error.
+    files: Vec<(PathBuf, Failure)>,
     layout: Layout,
     opts: RecorderOptions,
     columns: Columns,
@@ -284,17 +351,16 @@ impl Recorder {
         opts: RecorderOptions,
     ) -> Result<Recorder, RecordError> {
         let mut out: Vec<Box<dyn rerun::sink::LogSink>> = Vec::new();
+        let mut files = Vec::new();
+        let mut recording_id = None;
         for s in sinks {
             match s {
-                Sink::File(path) => {
-                    let sink = rerun::sink::FileSink::new(path.clone()).map_err(|e| {
-                        RecordError::File {
-                            path: path.clone(),
-                            reason: std::error::Error::source(&e)
-                                .map_or_else(|| e.to_string(), |s| s.to_string()),
-                        }
-                    })?;
+                Sink::File(path, mode) => {
+                    let (path, id) = claim(path, *mode)?;
+                    recording_id = recording_id.or(id);
+                    let (sink, failure) = CheckedFile::create(&path)?;
                     out.push(Box::new(sink));
+                    files.push((path, failure));
                 }
                 Sink::Viewer(url) => {
                     let uri: rerun::external::re_uri::ProxyUri =
@@ -311,12 +377,14 @@ impl Recorder {
         if out.is_empty() {
             return Err(RecordError::NoSink);
         }
-        let rec = rerun::RecordingStreamBuilder::new(APP_ID)
-            .default_enabled(true)
-            .set_sinks(out)
-            .map_err(rerun_err)?;
+        let mut builder = rerun::RecordingStreamBuilder::new(APP_ID).default_enabled(true);
+        if let Some(id) = recording_id {
+            builder = builder.recording_id(id);
+        }
+        let rec = builder.set_sinks(out).map_err(rerun_err)?;
         let recorder = Recorder {
             rec,
+            files,
             layout,
             opts,
             columns: Columns::default(),
@@ -326,6 +394,24 @@ impl Recorder {
         };
         recorder.send_blueprint()?;
         Ok(recorder)
+    }
+
+    /// The files this recording writes: for [`FileMode::NextSegment`], the segment's own path.
+    pub fn files(&self) -> Vec<PathBuf> {
+        self.files.iter().map(|(p, _)| p.clone()).collect()
+    }
+
+    /// The first write error of a file, with its path and the OS's reason.
+    fn check_files(&self) -> Result<(), RecordError> {
+        for (path, failure) in &self.files {
+            if let Some(reason) = failure.lock().unwrap_or_else(|e| e.into_inner()).clone() {
+                return Err(RecordError::File {
+                    path: path.clone(),
+                    reason,
+                });
+            }
+        }
+        Ok(())
     }
 
     /// The blueprint: the 3D scene and a view riding with the robot, beside the force and MoS
@@ -730,15 +816,19 @@ impl Recorder {
         c.height.send(rec, &l.height_plot())?;
         c.pitch.send(rec, &l.pitch_plot())?;
         self.ticks_in_batch = 0;
-        Ok(())
+        // A write that failed since the last flush is an error now, not at the end.
+        self.check_files()
     }
 
     /// Sends what is gathered, waits until the sinks have written everything, and closes the
     /// recording: a file gets its footer and is complete.
     pub fn finish(mut self) -> Result<(), RecordError> {
         self.flush()?;
-        self.rec.flush_blocking().map_err(rerun_err)?;
+        let flushed = self.rec.flush_blocking();
+        self.check_files()?;
+        flushed.map_err(rerun_err)?;
+        // Disconnecting drops the sinks: each file writes its footer then.
         self.rec.disconnect();
-        Ok(())
+        self.check_files()
     }
 }

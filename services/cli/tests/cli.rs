@@ -19,6 +19,13 @@ fn scratch(name: &str, text: &str) -> PathBuf {
     p
 }
 
+/// A path in the scratch directory with no file at it.
+fn fresh(name: &str) -> PathBuf {
+    let p = scratch(name, "");
+    std::fs::remove_file(&p).unwrap();
+    p
+}
+
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
@@ -172,7 +179,7 @@ fn sim_reports_standing_and_rolling_figures() {
 
 #[test]
 fn climb_on_flat_ground_drives_on_reports_no_step_and_records_every_tick() {
-    let rrd = scratch("flat.rrd", "");
+    let rrd = fresh("flat.rrd");
     let rrd_s = rrd.to_str().unwrap();
     let o = hwlv(&["climb", "--step-height", "0", "--json", "--out", rrd_s]);
     assert!(o.status.success(), "{}", stderr(&o));
@@ -348,7 +355,7 @@ fn climb_recording(rrd: &std::path::Path) -> std::process::Child {
 
 #[test]
 fn sigterm_ends_a_climb_early_with_a_complete_recording() {
-    let rrd = scratch("terminated.rrd", "");
+    let rrd = fresh("terminated.rrd");
     let child = climb_recording(&rrd);
     let pid = child.id().to_string();
     Command::new("kill").args(["-TERM", &pid]).status().unwrap();
@@ -366,7 +373,7 @@ fn sigterm_ends_a_climb_early_with_a_complete_recording() {
 
 #[test]
 fn a_recording_killed_with_sigkill_reads_back_to_its_last_chunk() {
-    let rrd = scratch("killed.rrd", "");
+    let rrd = fresh("killed.rrd");
     let mut child = climb_recording(&rrd);
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
@@ -399,6 +406,29 @@ fn an_unwritable_recording_is_an_error_before_anything_starts() {
     let o = hwlv(&["service", "sensing", "--out", "x.rrd"]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("flags of the logger"), "{}", stderr(&o));
+}
+
+#[test]
+fn an_existing_recording_is_refused_and_kept_unless_forced() {
+    let old = scratch("kept.rrd", "an earlier run's recording");
+    let path = old.to_str().unwrap();
+    refused(
+        &["climb", "--seconds", "0.1", "--out", path],
+        &[path, "exists already", "--force"],
+    );
+    let o = hwlv(&["service", "logger", "--out", path]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("exists already"), "{}", stderr(&o));
+    assert_eq!(
+        std::fs::read_to_string(&old).unwrap(),
+        "an earlier run's recording"
+    );
+    // Forced, the run goes ahead (0.1 s of driving ends it unfinished, status 1) and records.
+    let o = hwlv(&["climb", "--seconds", "0.1", "--force", "--out", path]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(std::fs::metadata(&old).unwrap().len() > 1000);
+    let o = hwlv(&["inspect", path, "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
 }
 
 #[test]
@@ -653,4 +683,75 @@ fn bench_refuses_a_cold_build_without_a_workspace_at_once() {
     std::fs::remove_dir_all(&outside).unwrap();
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("no Cargo workspace"), "{}", stderr(&o));
+}
+
+/// A tmpfs mounted for one test, unmounted when it ends.
+struct Mounted(PathBuf);
+
+impl Drop for Mounted {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount").arg(&self.0).status();
+    }
+}
+
+#[test]
+fn a_full_disk_ends_the_recording_at_once_with_the_reason_and_keeps_the_report() {
+    let dir = fresh("full-disk");
+    std::fs::create_dir_all(&dir).unwrap();
+    let mounted = std::process::Command::new("mount")
+        .args(["-t", "tmpfs", "-o", "size=2m", "tmpfs"])
+        .arg(&dir)
+        .status()
+        .is_ok_and(|s| s.success());
+    if !mounted {
+        eprintln!("skipped: mounting a 2 MB tmpfs needs root");
+        return;
+    }
+    let _unmount = Mounted(dir.clone());
+    let rrd = dir.join("climb.rrd");
+    let path = rrd.to_str().unwrap();
+    let o = hwlv(&[
+        "climb",
+        "--step-height",
+        "0.08",
+        "--seconds",
+        "10",
+        "--json",
+        "--out",
+        path,
+    ]);
+    // The climb ran its 10 s and reported them; the status says the run did not do all it
+    // was asked.
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(
+        (v["sim_time_s"].as_f64().unwrap() - 10.0).abs() < 0.01,
+        "{v}"
+    );
+    assert_eq!(v["recording_complete"], false, "{v}");
+    let why = v["logger"]["recording_error"].as_str().unwrap();
+    assert!(
+        why.contains(path) && why.contains("No space left on device"),
+        "{why}"
+    );
+    assert_eq!(v["logger"]["received"]["plant/truth"], 10000, "{v}");
+    // Said on stderr when it happened, with the sim time, not when the run ended.
+    let err = stderr(&o);
+    let said_at: f64 = err
+        .split("logger: at ")
+        .nth(1)
+        .and_then(|t| t.split(' ').next())
+        .and_then(|t| t.parse().ok())
+        .unwrap_or_else(|| panic!("no error line: {err}"));
+    // What the file holds reads back up to shortly before (Rerun's batcher holds the last
+    // fraction of a second of wall time, at this pace about a second of sim).
+    let o = hwlv(&["inspect", path, "--partial", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rec: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let held = rec["duration_s"].as_f64().unwrap();
+    assert!(
+        held > 1.0 && said_at < held + 2.0 && said_at < 9.0,
+        "recorded {held} s, the error said at {said_at} s: {err}"
+    );
+    eprintln!("the disk filled after {held:.3} s of sim; the logger said so at {said_at:.3} s");
 }

@@ -20,14 +20,21 @@ mod common;
 use common::{free_port, watch_status, Guard};
 
 /// The launch file of the tests' one host; the planner saves its state to `planner_state` (or
-/// to none).
+/// to none), and a logger records to `recording` where one is given.
 fn launch_file(
     dir: &std::path::Path,
     port: u16,
     plant_args: &str,
     planner_state: Option<&str>,
+    recording: Option<&std::path::Path>,
 ) -> std::path::PathBuf {
     let state = planner_state.map_or(String::new(), |f| format!("state = \"{f}\""));
+    let logger = recording.map_or(String::new(), |f| {
+        format!(
+            "[[service]]\nname = \"logger\"\nargs = [\"--step-height\", \"0.08\", \"--out\", \"{}\"]\n",
+            f.display()
+        )
+    });
     let text = format!(
         r#"
 [zenoh]
@@ -55,6 +62,8 @@ state = "leg_control.json"
 [[service]]
 name = "planner"
 {state}
+
+{logger}
 "#
     );
     let path = dir.join("host.toml");
@@ -166,7 +175,8 @@ impl Launched {
 }
 
 /// Launches the tests' host for `seconds` of a 0.08 m climb (the planner saving its state to
-/// `planner_state`) in its own run directory, named after `name`, kills each of `victims` while
+/// `planner_state`, a logger recording to `climb.rrd` in the run directory where `victims`
+/// name it) in its own run directory, named after `name`, kills each of `victims` while
 /// its turn's leg climbs ([`Launched::kill_while_climbing`], watching the planner's status
 /// through the router as any client on the network could), and waits for the end: the run
 /// directory, the exit status, the report and the log.
@@ -185,7 +195,8 @@ fn launch_and_kill(
     std::fs::create_dir_all(&dir).unwrap();
     let port = free_port();
     let plant_args = format!(r#""--step-height", "0.08", "--seconds", "{seconds}", "--json""#);
-    let file = launch_file(&dir, port, &plant_args, planner_state);
+    let recording = victims.contains(&"logger").then(|| dir.join("climb.rrd"));
+    let file = launch_file(&dir, port, &plant_args, planner_state, recording.as_deref());
     let mut launched = start_launch(&file, &dir);
     let watch = watch_status(&format!("tcp/127.0.0.1:{port}"));
     launched.kill_while_climbing(&watch.rx, victims);
@@ -195,8 +206,8 @@ fn launch_and_kill(
 
 #[test]
 fn services_killed_mid_climb_are_restarted_and_the_climb_succeeds() {
-    // Kill one service while each of the first three legs presses the face.
-    let victims = ["leg_control", "sensing", "planner"];
+    // Kill one service while each leg presses the face.
+    let victims = ["leg_control", "sensing", "planner", "logger"];
     let (dir, status, report, log) = launch_and_kill("launch", 400, Some("planner.json"), &victims);
     assert!(status.success(), "{report}\n{log}");
     eprintln!(
@@ -213,6 +224,7 @@ fn services_killed_mid_climb_are_restarted_and_the_climb_succeeds() {
         .iter()
         .map(|o| o["service"].as_str().unwrap())
         .collect();
+    // The logger is no part of the loop: its outage does not hold the drives.
     assert_eq!(seen, ["leg_control", "sensing", "planner"], "{outages:?}");
     for o in outages {
         let held = o["held_after_s"].as_f64().unwrap();
@@ -245,6 +257,38 @@ fn services_killed_mid_climb_are_restarted_and_the_climb_succeeds() {
             .iter()
             .any(|e| e.contains("restarted: climbing resumed")),
         "{events:?}"
+    );
+    // The restarted logger wrote the next segment beside what it had written, and the set
+    // reads as one recording: the first segment cut by the kill, the second closed at the end.
+    assert!(
+        log.contains("writes the next segment of its recording"),
+        "{log}"
+    );
+    let o = Command::new(env!("CARGO_BIN_EXE_hwlv"))
+        .args(["inspect", "--json"])
+        .arg(dir.join("climb.rrd"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rec: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let segments = rec["segments"].as_array().unwrap();
+    assert_eq!(segments.len(), 2, "{rec}");
+    assert!(segments[1]["path"]
+        .as_str()
+        .unwrap()
+        .ends_with("climb.1.rrd"));
+    assert_eq!(rec["complete"], true);
+    let gaps = rec["gaps"].as_array().unwrap();
+    assert_eq!(gaps.len(), 1, "{gaps:?}");
+    eprintln!(
+        "recording set: {} + {} bytes, ticks {}..{} and {}..{}, gap {}",
+        segments[0]["bytes"],
+        segments[1]["bytes"],
+        segments[0]["first_tick"],
+        segments[0]["last_tick"],
+        segments[1]["first_tick"],
+        segments[1]["last_tick"],
+        gaps[0]
     );
     let _ = std::fs::remove_dir_all(&dir);
 }

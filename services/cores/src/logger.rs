@@ -15,7 +15,7 @@ use hwlv_protocol as proto;
 /// Where the logger core writes what it accepted: per-tick streams are gathered and written in
 /// batches (`batch_full`, then `counts` and `flush`), the planner's status at once.
 pub trait RecordSink {
-    type Error;
+    type Error: std::fmt::Display;
     fn truth(&mut self, t: &proto::GroundTruth);
     fn readings(&mut self, r: &proto::SensorReadings);
     fn sensing(&mut self, s: &proto::SensingState);
@@ -68,6 +68,9 @@ pub struct LoggerCounts {
     pub received: BTreeMap<String, u64>,
     pub refused: u64,
     pub dropped: u64,
+    /// The recording's first write error (with the file and the OS's reason): the recording
+    /// stops there, incomplete, and the counting goes on.
+    pub recording_error: Option<String>,
 }
 
 impl LoggerCounts {
@@ -82,8 +85,8 @@ pub struct Logger<R: RecordSink> {
     inbox: crate::inbox::Inbox,
     counts: LoggerCounts,
     recorder: Option<R>,
-    /// The first write error; recording stops there, counting goes on.
-    error: Option<R::Error>,
+    /// Whether a write failed; recording stops there, counting goes on.
+    failed: bool,
     last_sim_time_ns: u64,
     /// Log batches refused whole (also counted in `counts.refused`).
     batches_refused: u64,
@@ -96,7 +99,7 @@ impl<R: RecordSink> Logger<R> {
             inbox: crate::inbox::Inbox::new("logger", &robot),
             counts: LoggerCounts::default(),
             recorder,
-            error: None,
+            failed: false,
             last_sim_time_ns: 0,
             batches_refused: 0,
         }
@@ -178,12 +181,23 @@ impl<R: RecordSink> Logger<R> {
             .entry(stream.suffix().to_string())
             .or_default() += 1;
         self.last_sim_time_ns = self.last_sim_time_ns.max(msg.header().sim_time_ns);
-        if self.error.is_some() {
+        if self.failed {
             return;
         }
         if let Err(e) = self.record(&msg) {
-            self.error = Some(e);
+            self.fail(e);
         }
+    }
+
+    /// The first write error: said at once, kept for the counts, and the recording stops.
+    fn fail(&mut self, e: R::Error) {
+        eprintln!(
+            "logger: at {:.3} s of sim time: {e}; the recording stops here, incomplete, and the \
+             run goes on",
+            self.last_sim_time_ns as f64 * 1e-9
+        );
+        self.failed = true;
+        self.counts.recording_error = Some(e.to_string());
     }
 
     fn record(&mut self, msg: &proto::Message) -> Result<(), R::Error> {
@@ -213,21 +227,22 @@ impl<R: RecordSink> Logger<R> {
         Ok(())
     }
 
-    /// Writes the final counts, flushes and closes the recording. Returns the counts, or the
-    /// first write error.
-    pub fn finish(mut self) -> Result<LoggerCounts, R::Error> {
-        if let Some(e) = self.error.take() {
-            return Err(e);
-        }
-        if let Some(mut rec) = self.recorder.take() {
-            rec.counts(
-                self.last_sim_time_ns,
+    /// Writes the final counts, flushes and closes the recording. Returns the counts, with the
+    /// recording's first write error if there was one.
+    pub fn finish(mut self) -> LoggerCounts {
+        if let Some(mut rec) = self.recorder.take().filter(|_| !self.failed) {
+            let (received, refused) = (
                 &self.counts.received,
                 self.counts.refused + self.counts.dropped,
-            )?;
-            rec.finish()?;
+            );
+            let closed = rec
+                .counts(self.last_sim_time_ns, received, refused)
+                .and_then(|()| rec.finish());
+            if let Err(e) = closed {
+                self.fail(e);
+            }
         }
-        Ok(self.counts)
+        self.counts
     }
 }
 
@@ -265,7 +280,7 @@ mod tests {
         // A status on the truth key is not what that key carries.
         logger.on_payload(&proto::Stream::PlantTruth.key(&robot), &status(3));
         logger.on_payload("hwlv/hwlv1/alive/planner", b"");
-        let c = logger.finish().unwrap();
+        let c = logger.finish();
         assert_eq!(c.of(proto::Stream::PlannerStatus), 2);
         assert_eq!(c.dropped, 2);
         assert_eq!(c.refused, 2);
@@ -302,7 +317,7 @@ mod tests {
         // A barrier has no business in a log: refused, as on any key but the loop's.
         w.push(&barrier(4));
         logger.on_batch(&key, &w.take().unwrap());
-        let c = logger.finish().unwrap();
+        let c = logger.finish();
         assert_eq!(c.of(proto::Stream::PlannerStatus), 3);
         assert_eq!(c.dropped, 1);
         assert_eq!((c.refused, c.received.len()), (1 + 3 + 1, 1));

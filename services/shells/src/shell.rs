@@ -299,8 +299,8 @@ pub async fn start_leg_control(
 /// Logger: subscribes to the log batches of every stream of the robot
 /// ([`proto::log_pattern`]) and hands each to the [`Logger`] core (which splits, counts, filters
 /// and records), in arrival order, every [`LOGGER_PACE`]. The task
-/// returns the counts when stopped, after closing the recording, or the recording's first write
-/// error.
+/// returns the counts when stopped, after closing the recording, with the recording's first
+/// write error if one failed (the counting goes on after it).
 pub async fn start_logger(
     session: &zenoh::Session,
     mut logger: RecordingLogger,
@@ -355,8 +355,7 @@ pub async fn start_logger(
         let (_sub, _token) = (sub, token);
         finished
             .await
-            .map_err(|_| anyhow!("the logger's thread ended without closing the recording"))?
-            .map_err(anyhow::Error::from)
+            .map_err(|_| anyhow!("the logger's thread ended without closing the recording"))
     }))
 }
 

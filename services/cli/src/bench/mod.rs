@@ -271,7 +271,7 @@ pub fn logger_case(config: &Config, ticks: usize) -> Result<CaseResult, CliError
         );
     })?;
     let path = std::env::temp_dir().join(format!("hwlv-bench-logger-{}.rrd", std::process::id()));
-    let sink = hwlv_viewer::Sink::File(path.clone());
+    let sink = hwlv_viewer::Sink::File(path.clone(), hwlv_viewer::FileMode::Replace);
     let recorder = open_recorder(config, &robot, &terrain, &[sink])?;
     let mut logger = Logger::new(robot, Some(recorder));
     let mut next = payloads.iter();
@@ -282,7 +282,10 @@ pub fn logger_case(config: &Config, ticks: usize) -> Result<CaseResult, CliError
             }
         }
     });
-    let counts = logger.finish()?;
+    let counts = logger.finish();
+    if let Some(e) = &counts.recording_error {
+        return Err(anyhow::anyhow!("the logger case's recording: {e}").into());
+    }
     // Every tick handed over (the warm-up's too), closed with its footer.
     let recorded = payloads.len().min(ticks + ticks.min(50));
     let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);

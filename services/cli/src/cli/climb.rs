@@ -50,6 +50,10 @@ pub struct RecordArgs {
     /// Write no file (with `--connect`, stream only).
     #[arg(long, conflicts_with = "out")]
     pub no_file: bool,
+    /// Replace the `--out` file if it exists (an existing recording is otherwise refused and
+    /// kept as it is).
+    #[arg(long, conflicts_with = "no_file")]
+    pub force: bool,
     /// Stream the recording live to a running viewer (default address
     /// rerun+http://127.0.0.1:9876/proxy, where `rerun` listens), besides the file.
     #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = hwlv_viewer::DEFAULT_VIEWER_URL)]
@@ -61,7 +65,12 @@ impl RecordArgs {
     pub fn sinks(&self) -> Vec<hwlv_viewer::Sink> {
         let mut sinks = Vec::new();
         if !self.no_file {
-            sinks.push(hwlv_viewer::Sink::File(self.out.clone()));
+            let mode = if self.force {
+                hwlv_viewer::FileMode::Replace
+            } else {
+                hwlv_viewer::FileMode::New
+            };
+            sinks.push(hwlv_viewer::Sink::File(self.out.clone(), mode));
         }
         if let Some(url) = &self.connect {
             sinks.push(hwlv_viewer::Sink::Viewer(url.clone()));
@@ -153,6 +162,7 @@ pub fn print_report(
     recording: Option<&std::path::Path>,
 ) -> Result<(), CliError> {
     let reason = report.failure(height > 0.0);
+    let recording_error = logged.and_then(|l| l.recording_error.as_deref());
     let m = &report.metrics;
     if json {
         let phases: Vec<_> = report
@@ -205,8 +215,9 @@ pub fn print_report(
                     .iter()
                     .map(|(k, c)| (k.to_string(), inputs_json(c)))
                     .collect::<serde_json::Map<_, _>>(),
-                "logger": logged.map(|l| json!({"received": l.received, "refused": l.refused, "dropped": l.dropped})),
+                "logger": logged.map(|l| json!({"received": l.received, "refused": l.refused, "dropped": l.dropped, "recording_error": l.recording_error})),
                 "recording": recording.map(|p| p.display().to_string()),
+                "recording_complete": recording.map(|_| recording_error.is_none()),
                 "phases": phases,
                 "reason": reason,
             })
@@ -275,13 +286,21 @@ pub fn print_report(
                 l.dropped
             )?;
         }
-        if let Some(p) = recording {
-            writeln!(
+        match (recording, recording_error) {
+            (Some(p), None) => writeln!(
                 out,
                 "Recording: {} (open it with `rerun {}`).",
                 p.display(),
                 p.display()
-            )?;
+            )?,
+            (Some(p), Some(e)) => writeln!(
+                out,
+                "Recording: {} is incomplete: {e}; what it holds reads with `hwlv inspect {} \
+                 --partial`.",
+                p.display(),
+                p.display()
+            )?,
+            (None, _) => {}
         }
         let pct = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{:.1}%", 100.0 * v));
         if let Some(f) = m.fall {
@@ -307,9 +326,10 @@ pub fn print_report(
             )?;
         }
     }
-    match reason {
-        None => Ok(()),
-        Some(r) => Err(anyhow::anyhow!("the climb did not succeed: {r}").into()),
+    match (reason, recording_error) {
+        (None, None) => Ok(()),
+        (Some(r), _) => Err(anyhow::anyhow!("the climb did not succeed: {r}").into()),
+        (None, Some(e)) => Err(anyhow::anyhow!("the recording is incomplete: {e}").into()),
     }
 }
 

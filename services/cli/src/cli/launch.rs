@@ -298,6 +298,22 @@ fn plan(
         if s.state.is_some() {
             again.push("--resume".into());
         }
+        // A restarted logger writes the next segment of its recording beside what it wrote;
+        // a recording from before this launch is refused here, before anything starts, so
+        // that no restart continues it.
+        if let Some((rrd, force)) = recording_of(&s.name, &args) {
+            let segment = hwlv_viewer::segment_path(&rrd, 1);
+            if let Some(old) = [&rrd, &segment].into_iter().find(|p| p.exists() && !force) {
+                return Err(bad_input(anyhow!(
+                    "{at}: the recording {} exists already and is left as it is (move it away, \
+                     or put \"--force\" in the logger's args to replace it)",
+                    old.display()
+                )));
+            }
+            // The first start replaces what `--force` allows; a restart adds to its set.
+            again.retain(|a| a != "--force");
+            again.push("--segment".into());
+        }
         out.push(Supervised {
             name: s.name.clone(),
             first: args,
@@ -311,6 +327,18 @@ fn plan(
         });
     }
     Ok(out)
+}
+
+/// The recording a logger's `args` name with `--out`, and whether they `--force` it over.
+fn recording_of(service: &str, args: &[String]) -> Option<(PathBuf, bool)> {
+    if service != "logger" {
+        return None;
+    }
+    let force = args.iter().any(|a| a == "--force");
+    args.iter()
+        .position(|a| a == "--out")
+        .and_then(|i| args.get(i + 1))
+        .map(|p| (PathBuf::from(p), force))
 }
 
 fn signal(child: &Child, sig: rustix::process::Signal) {
@@ -609,5 +637,36 @@ state = "/var/lib/hwlv/leg_control.json"
             leg_control.contains("--state /var/lib/hwlv/leg_control.json"),
             "{leg_control}"
         );
+    }
+
+    #[test]
+    fn a_restarted_logger_adds_a_segment_and_never_forces_it_over() {
+        let out = std::env::temp_dir().join(format!("hwlv-launch-plan-{}.rrd", std::process::id()));
+        let text = format!(
+            "[[service]]\nname = \"logger\"\nargs = [\"--out\", \"{}\", \"--force\"]\n",
+            out.display()
+        );
+        let logger = &planned(&text)[0];
+        assert!(
+            logger.first.join(" ").ends_with("--force"),
+            "{:?}",
+            logger.first
+        );
+        let again = logger.again.join(" ");
+        assert!(
+            again.ends_with("--segment") && !again.contains("--force"),
+            "{again}"
+        );
+        // Without --force, a recording that exists is refused before anything starts.
+        std::fs::write(&out, "an earlier run").unwrap();
+        let cli = Cli::parse_from(["hwlv", "launch", "x.toml"]);
+        let file: LaunchFile = toml::from_str(&text.replace(", \"--force\"", "")).unwrap();
+        let err = plan(&cli, &file, Path::new("."), Path::new("/run/hwlv"), None)
+            .err()
+            .unwrap();
+        assert_eq!(err.status, 2);
+        let why = err.error.to_string();
+        assert!(why.contains("exists already"), "{why}");
+        std::fs::remove_file(&out).unwrap();
     }
 }

@@ -80,6 +80,16 @@ pub struct ServiceArgs {
     /// Logger: write the Rerun recording to this .rrd file.
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
+    /// Logger: replace the `--out` file if it exists (an existing recording is otherwise
+    /// refused and kept as it is).
+    #[arg(long, requires = "out", conflicts_with = "segment")]
+    pub force: bool,
+    /// Logger: `--out` names a recording set: write its next segment (FILE itself while it does
+    /// not exist, else FILE's stem.1.rrd, .2.rrd, …) under the first segment's recording id, so
+    /// that the viewer and `hwlv inspect FILE` show the set as one. `hwlv launch` passes it
+    /// when it restarts the logger, which then never writes over what it recorded before.
+    #[arg(long, requires = "out")]
+    pub segment: bool,
     /// Logger: stream the recording live to a running viewer (default address
     /// rerun+http://127.0.0.1:9876/proxy).
     #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = hwlv_viewer::DEFAULT_VIEWER_URL)]
@@ -179,7 +189,12 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
     };
     let mut sinks = Vec::new();
     if let Some(p) = &args.out {
-        sinks.push(hwlv_viewer::Sink::File(p.clone()));
+        let mode = match (args.force, args.segment) {
+            (true, _) => hwlv_viewer::FileMode::Replace,
+            (_, true) => hwlv_viewer::FileMode::NextSegment,
+            _ => hwlv_viewer::FileMode::New,
+        };
+        sinks.push(hwlv_viewer::Sink::File(p.clone(), mode));
     }
     if let Some(u) = &args.viewer {
         sinks.push(hwlv_viewer::Sink::Viewer(u.clone()));
@@ -218,6 +233,15 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
         (Some(t), false) => Some(open_recorder(&config, &robot, t, &sinks).map_err(bad_input)?),
         _ => None,
     };
+    if let (Some(r), Some(first)) = (&recorder, &args.out) {
+        for f in r.0.files().iter().filter(|f| *f != first) {
+            eprintln!(
+                "logger: {} exists; this logger writes the next segment of its recording, {}",
+                first.display(),
+                f.display()
+            );
+        }
+    }
     let faults = args.scenario.fault_layer()?;
     let pace = args.scenario.pace()?;
     let rt = runtime()?;
@@ -268,7 +292,7 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
                     writeln!(
                         out,
                         "{}",
-                        json!({"received": counts.received, "refused": counts.refused, "dropped": counts.dropped, "recording": args.out})
+                        json!({"received": counts.received, "refused": counts.refused, "dropped": counts.dropped, "recording": args.out, "recording_error": counts.recording_error})
                     )?;
                 } else {
                     for (k, n) in &counts.received {
@@ -280,7 +304,10 @@ pub fn run(cli: &Cli, args: &ServiceArgs, out: &mut dyn Write) -> Result<(), Cli
                         writeln!(out, "recording: {}", p.display())?;
                     }
                 }
-                Ok(())
+                match &counts.recording_error {
+                    None => Ok(()),
+                    Some(e) => Err(anyhow!("the recording is incomplete: {e}").into()),
+                }
             }
             other => {
                 let task = match other {
