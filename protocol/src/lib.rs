@@ -39,7 +39,7 @@ pub use messages::{
     Phase, PlannerStatus, Pose, SensingState, SensorReadings, WheelCommand, MAX_EVENT_BYTES,
 };
 pub use robot_id::{RobotId, RobotIdError};
-pub use seq::{SeqCounts, SeqFilter, Verdict};
+pub use seq::{SeqCounts, SeqFilter, Verdict, MAX_SEQ_JUMP, MAX_SIM_TIME_JUMP_NS};
 
 /// The example messages of `tests/common` (shared with the integration tests).
 #[cfg(test)]

@@ -534,6 +534,18 @@ fn a_sweep_climbs_each_height_and_records_the_envelope() {
         ],
         &["/nonexistent/dir", "does not exist"],
     );
+    let kept = scratch("kept-sweep.rrd", "an earlier sweep");
+    refused(
+        &[
+            "sweep",
+            "--heights",
+            "0.04:0.08:0.04",
+            "--out",
+            kept.to_str().unwrap(),
+        ],
+        &["kept-sweep.rrd", "exists already"],
+    );
+    assert_eq!(std::fs::read_to_string(&kept).unwrap(), "an earlier sweep");
     let rrd = scratch("sweep.rrd", "");
     std::fs::remove_file(&rrd).unwrap();
     let o = hwlv(&[

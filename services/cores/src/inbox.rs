@@ -1,6 +1,7 @@
 //! What a receiver accepts: a frame of this protocol version, for its robot, of the kind its
-//! stream carries, newer than the last one taken from that stream. Everything else is refused
-//! (counted by kind, reported once per kind) or dropped as a duplicate or stale (counted).
+//! stream carries, newer than the last one taken from that stream and no further ahead of it
+//! than the protocol's bounds. Everything else is refused (counted by kind, reported once per
+//! kind) or dropped as a duplicate or stale (counted).
 //!
 //! A bad payload (corrupted bytes, another protocol version, a NaN or out-of-range field, a
 //! message for another robot, the wrong message on a key) must never panic a service or reach a
@@ -19,7 +20,7 @@ pub struct Refusals {
 
 impl Refusals {
     /// The kinds of refusal, as counted and reported.
-    pub const KINDS: [&'static str; 8] = [
+    pub const KINDS: [&'static str; 10] = [
         "not an hwlv frame",
         "another protocol version",
         "corrupted frame (checksum)",
@@ -28,6 +29,8 @@ impl Refusals {
         "malformed frame",
         "another robot",
         "wrong message for the key",
+        "sequence or sim time jump",
+        "sim time backwards",
     ];
 
     /// All refusals.
@@ -191,6 +194,12 @@ impl Inbox {
             Ok(m) => return Some(m),
         };
         let (kind, why) = refusal;
+        self.refuse(stream, kind, &why);
+        None
+    }
+
+    /// Counts a refusal of `kind`, and reports the first of its kind.
+    fn refuse(&mut self, stream: proto::Stream, kind: &'static str, why: &str) {
         if self.refusals.count(kind) {
             let line = format!(
                 "hwlv {}: refused a payload on {}: {why} (further refusals of this kind are \
@@ -203,7 +212,6 @@ impl Inbox {
             }
             self.reports.push(line);
         }
-        None
     }
 
     /// [`Inbox::accept`], then the stream's sequence filter: a duplicate or stale message is
@@ -215,16 +223,36 @@ impl Inbox {
         if let proto::Message::Barrier(b) = m {
             return Received::Barrier(b);
         }
-        if self
-            .filters
-            .entry(stream)
-            .or_default()
-            .accept(m.header())
-            .is_accepted()
-        {
-            Received::Fresh(m)
-        } else {
-            Received::Dropped
+        let filter = self.filters.entry(stream).or_default();
+        let last = filter.last_seq().unwrap_or(0);
+        match filter.accept(m.header()) {
+            proto::Verdict::Fresh | proto::Verdict::Gap { .. } => Received::Fresh(m),
+            proto::Verdict::Duplicate | proto::Verdict::Stale => Received::Dropped,
+            proto::Verdict::Jump {
+                seq_ahead,
+                time_ahead_ns,
+            } => {
+                let why = format!(
+                    "seq {} is {seq_ahead} ahead of the last taken ({last}), sim time {:.3} s \
+                     ahead (at most {} and {} s): refused, not adopted",
+                    m.header().seq,
+                    time_ahead_ns as f64 * 1e-9,
+                    proto::MAX_SEQ_JUMP,
+                    proto::MAX_SIM_TIME_JUMP_NS / 1_000_000_000
+                );
+                self.refuse(stream, Refusals::KINDS[8], &why);
+                Received::Refused
+            }
+            proto::Verdict::TimeBackwards { behind_ns } => {
+                let why = format!(
+                    "seq {} is newer than the last taken ({last}) but its sim time is {:.3} s \
+                     older",
+                    m.header().seq,
+                    behind_ns as f64 * 1e-9
+                );
+                self.refuse(stream, Refusals::KINDS[9], &why);
+                Received::Refused
+            }
         }
     }
 
@@ -362,6 +390,35 @@ mod tests {
         let c = inbox.counts();
         assert_eq!((c.duplicate, c.stale, c.dropped()), (1, 1, 2));
         assert_eq!(c.refused.total(), 1);
+    }
+
+    #[test]
+    fn a_header_far_ahead_or_back_in_time_is_refused_and_not_adopted() {
+        let mut inbox = Inbox::quiet("leg_control", &robot("hwlv1"));
+        let s = proto::Stream::JointTargets;
+        let at = |seq| proto::encode(&targets("hwlv1", seq));
+        assert!(inbox.fresh(s, &at(100)).is_some());
+        // A frame a million ticks ahead, as a writer that is not the plant might send.
+        assert_eq!(inbox.receive(s, &at(1_000_100)), Received::Refused);
+        assert_eq!(inbox.receive(s, &at(1_000_200)), Received::Refused);
+        // The genuine stream goes on being taken.
+        for seq in 101..110 {
+            assert!(inbox.fresh(s, &at(seq)).is_some(), "{seq}");
+        }
+        let mut back = targets("hwlv1", 110);
+        back.header_mut().sim_time_ns = 5_000_000;
+        assert_eq!(inbox.receive(s, &proto::encode(&back)), Received::Refused);
+        let c = inbox.counts();
+        assert_eq!(c.refused.of("sequence or sim time jump"), 2);
+        assert_eq!(c.refused.of("sim time backwards"), 1);
+        assert_eq!(c.dropped(), 0);
+        // Each kind reported once, with the numbers.
+        assert_eq!(inbox.reports().len(), 2, "{:?}", inbox.reports());
+        assert!(
+            inbox.reports()[0].contains("seq 1000100 is 1000000 ahead of the last taken (100)"),
+            "{:?}",
+            inbox.reports()
+        );
     }
 
     #[test]

@@ -49,6 +49,10 @@ pub struct SweepArgs {
     /// Write no recording.
     #[arg(long)]
     pub no_file: bool,
+    /// Replace the `--out` file if it exists (an existing recording is otherwise refused, before
+    /// any climb, and kept as it is).
+    #[arg(long, conflicts_with = "no_file")]
+    pub force: bool,
     /// Print one JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -118,6 +122,11 @@ pub(super) fn check<'a>(args: &'a SweepArgs, cases: usize) -> Result<Checked<'a>
                 path.display(),
                 d.display()
             )));
+        }
+        if path.exists() && !args.force {
+            return Err(bad_input(hwlv_viewer::RecordError::Exists {
+                path: path.clone(),
+            }));
         }
     }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
