@@ -90,9 +90,13 @@ pub(crate) async fn publisher(
     let key = stream.key(robot);
     // The control loop waits on every message of the loop: send at once rather than batch.
     let express = ![proto::Stream::PlantTruth, proto::Stream::PlannerStatus].contains(&stream);
+    // Drop, not Block: a receiver that cannot keep up (an observer that sleeps 2 ms per sample
+    // made a 10 s lockstep run take 50 s with Block) loses messages itself instead of stalling
+    // the publisher; the loop's own receivers keep up, and a loop message lost anyway costs a
+    // barrier's round trip.
     let publisher = session
         .declare_publisher(key.clone())
-        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .congestion_control(zenoh::qos::CongestionControl::Drop)
         // Truth and status feed only the logger and the plant's report: zenoh may batch them.
         .express(express)
         .await
@@ -100,8 +104,8 @@ pub(crate) async fn publisher(
     let log_key = stream.log_key(robot);
     let log = session
         .declare_publisher(log_key.clone())
-        // Nothing the logger is sent is lost; the loop's own messages go first.
-        .congestion_control(zenoh::qos::CongestionControl::Block)
+        // The loop's own messages go first; the logger keeps up (its callback only queues).
+        .congestion_control(zenoh::qos::CongestionControl::Drop)
         .priority(zenoh::qos::Priority::DataLow)
         .await
         .map_err(|e| anyhow!("publishing on {log_key}: {e}"))?;
