@@ -1,7 +1,7 @@
 //! A slow observer on the robot's network: a Python client (eclipse-zenoh 1.10.2) of the router
-//! that subscribes to every key of the robot and sleeps 2 ms per sample. It loses samples; the
-//! robot's loop, whose publishers drop for a receiver that cannot keep up rather than wait for
-//! it, keeps its pace.
+//! that subscribes to the robot's telemetry and log batches and sleeps 2 ms per sample. It loses
+//! samples; the robot's loop, whose telemetry publishers drop for a receiver that cannot keep up
+//! rather than wait for it, keeps its pace.
 #![allow(clippy::unwrap_used)]
 
 mod common;
@@ -127,8 +127,8 @@ fn a_slow_observer_loses_samples_and_the_loop_keeps_its_pace() {
         .iter()
         .map(|r| r["missed_ticks"].as_u64().unwrap())
         .collect();
-    // The loop publishes about 6 000 messages a second of sim; an observer that takes one per
-    // 2 ms keeps up with a fraction of them.
+    // The truth (1 kHz), the status and six streams' log batches: more than an observer that
+    // takes one per 2 ms keeps up with.
     assert!(taken > 1000, "the observer took {taken} samples");
     let (a, w) = (
         median(alone.iter().map(wall).collect()),

@@ -78,17 +78,18 @@ pub fn session_config(
             r#"{"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}"#,
         )?;
     }
-    // A publisher waits at most 100 µs for room in a full queue toward one receiver before it
-    // drops the message for that receiver alone (zenoh's default, 1 ms, costs the loop that
-    // long per message while an observer is slow). The queue of the loop's priority holds 16
-    // batches (zenoh's default, 4, filled in a moment of CPU contention: an express message is
-    // a batch of its own), so that only a receiver that cannot keep up loses messages.
+    // A `Drop` publisher (the telemetry) waits at most 100 µs for room in a full queue toward
+    // one receiver before it drops the message for that receiver alone (zenoh's default, 1 ms,
+    // costs the publisher that long per message while an observer is slow). The `data` and
+    // `data_low` (log batches) queues hold 16 batches (zenoh's default, 4, fills in a moment of
+    // CPU contention: an express message is a batch of its own).
     set(
         &mut c,
         "transport/link/tx/queue/congestion_control/drop/wait_before_drop",
         "100",
     )?;
     set(&mut c, "transport/link/tx/queue/size/data", "16")?;
+    set(&mut c, "transport/link/tx/queue/size/data_low", "16")?;
     set(&mut c, "scouting/multicast/enabled", "false")?;
     set(&mut c, "listen/endpoints", &json(listen))?;
     set(&mut c, "connect/endpoints", &json(connect))?;

@@ -90,13 +90,18 @@ pub(crate) async fn publisher(
     let key = stream.key(robot);
     // The control loop waits on every message of the loop: send at once rather than batch.
     let express = ![proto::Stream::PlantTruth, proto::Stream::PlannerStatus].contains(&stream);
-    // Drop, not Block: a receiver that cannot keep up (an observer that sleeps 2 ms per sample
-    // made a 10 s lockstep run take 50 s with Block) loses messages itself instead of stalling
-    // the publisher; the loop's own receivers keep up, and a loop message lost anyway costs a
-    // barrier's round trip.
+    // Telemetry (truth, status) drops for a receiver that cannot keep up instead of stalling
+    // the publisher (an observer sleeping 2 ms per sample made a 10 s lockstep run take 50 s).
+    // The loop's own streams block: with Drop, a hostile peer's flood beside the loop cost
+    // lost loop messages and missed ticks, and the lockstep run was no longer the direct loop's.
+    let congestion = if express {
+        zenoh::qos::CongestionControl::Block
+    } else {
+        zenoh::qos::CongestionControl::Drop
+    };
     let publisher = session
         .declare_publisher(key.clone())
-        .congestion_control(zenoh::qos::CongestionControl::Drop)
+        .congestion_control(congestion)
         // Truth and status feed only the logger and the plant's report: zenoh may batch them.
         .express(express)
         .await

@@ -106,7 +106,7 @@ pub(super) async fn relay_ring(
         let s = s.clone();
         async move {
             s.declare_publisher(k)
-                .congestion_control(CongestionControl::Drop)
+                .congestion_control(CongestionControl::Block)
                 .express(true)
                 .await
                 .map_err(|e| anyhow::anyhow!("declaring a ring publisher: {e}"))

@@ -1,5 +1,6 @@
 """A slow observer of a robot's zenoh network (eclipse-zenoh 1.10.2): a client of the router at
-argv[1] that subscribes to every key under hwlv/ and sleeps 2 ms per sample. It prints "ready"
+argv[1] that subscribes to the robots' telemetry (ground truth, planner status) and their log
+batches, and sleeps 2 ms per sample. It prints "ready"
 once subscribed, and the number of samples it took when its standard input closes."""
 import json
 import os
@@ -21,7 +22,10 @@ def on_sample(_sample):
     time.sleep(0.002)
 
 
-subscriber = session.declare_subscriber("hwlv/**", on_sample)
+subscribers = [
+    session.declare_subscriber(key, on_sample)
+    for key in ["hwlv/*/plant/truth", "hwlv/*/planner/status", "hwlv/*/*/*/log"]
+]
 print("ready", flush=True)
 sys.stdin.read()
 print(taken, flush=True)
