@@ -12,14 +12,21 @@ use hwlv_shells::recording::open_recorder;
 use hwlv_sim::Terrain;
 use hwlv_viewer::{all_entity_paths, inspect, recording_id, FileMode, Layout, RecordError, Sink};
 
-#[test]
-fn a_recorded_run_reads_back_tick_for_tick() {
+/// The default robot with a 0.08 m step 0.2 m ahead of its front wheels (detected within the
+/// runs), and a fresh, empty directory named after `name`.
+fn setup(name: &str) -> (Config, Terrain, proto::RobotId, std::path::PathBuf) {
     let c = Config::default();
-    // A step 0.2 m ahead of the front wheels: detected within the run.
     let terrain = Terrain::step_ahead(&c, 0.08, 0.2);
     let robot = proto::RobotId::new(c.robot.id.clone()).unwrap();
-    let dir = std::env::temp_dir().join(format!("hwlv-recording-{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!("hwlv-{name}-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
     std::fs::create_dir_all(&dir).unwrap();
+    (c, terrain, robot, dir)
+}
+
+#[test]
+fn a_recorded_run_reads_back_tick_for_tick() {
+    let (c, terrain, robot, dir) = setup("recording");
     let path = dir.join("run.rrd");
     let recorder = open_recorder(
         &c,
@@ -105,12 +112,7 @@ fn a_recorded_run_reads_back_tick_for_tick() {
 /// new recording onto an existing file is refused and leaves the file as it was.
 #[test]
 fn a_restarted_logger_writes_a_segment_beside_the_recording_and_never_over_it() {
-    let c = Config::default();
-    let terrain = Terrain::step_ahead(&c, 0.08, 0.2);
-    let robot = proto::RobotId::new(c.robot.id.clone()).unwrap();
-    let dir = std::env::temp_dir().join(format!("hwlv-segments-{}", std::process::id()));
-    std::fs::remove_dir_all(&dir).ok();
-    std::fs::create_dir_all(&dir).unwrap();
+    let (c, terrain, robot, dir) = setup("segments");
     let path = dir.join("run.rrd");
     let open = |mode| open_recorder(&c, &robot, &terrain, &[Sink::File(path.clone(), mode)]);
     // The first logger records ticks up to 1500; the second (after a restart that missed

@@ -25,19 +25,17 @@ pub(crate) struct CheckedFile {
 }
 
 impl CheckedFile {
-    /// Creates (or truncates) `path` and writes the stream header.
-    pub(crate) fn create(path: &Path) -> Result<(CheckedFile, Failure), RecordError> {
-        let file_err = |reason: String| RecordError::File {
-            path: path.into(),
-            reason,
-        };
-        let file = File::create(path).map_err(|e| file_err(e.to_string()))?;
+    /// Writes the stream header into `file`, opened for `path`.
+    pub(crate) fn new(path: &Path, file: File) -> Result<(CheckedFile, Failure), RecordError> {
         let encoder = Encoder::new_eager(
             CrateVersion::LOCAL,
             EncodingOptions::PROTOBUF_COMPRESSED,
             BufWriter::new(file),
         )
-        .map_err(|e| file_err(e.to_string()))?;
+        .map_err(|e| RecordError::File {
+            path: path.into(),
+            reason: e.to_string(),
+        })?;
         let failure = Failure::default();
         Ok((
             CheckedFile {

@@ -9,6 +9,7 @@
 //! Two timelines: `tick` (the plant tick, `sim_time / dt`) and `sim_time` (seconds).
 
 use std::collections::BTreeMap;
+use std::fs::File;
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
@@ -77,45 +78,47 @@ pub enum RecordError {
     Rerun(String),
 }
 
-/// The file a recording writes for `path` in `mode`, and the recording id it continues (a later
-/// segment's). A new file is created here, so that two writers cannot both claim it.
-fn claim(path: &Path, mode: FileMode) -> Result<(PathBuf, Option<String>), RecordError> {
-    let create_new = |p: &Path| {
-        std::fs::OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .open(p)
-            .map(|_| ())
-            .map_err(|e| match e.kind() {
-                std::io::ErrorKind::AlreadyExists => RecordError::Exists { path: p.into() },
-                _ => RecordError::File {
-                    path: p.into(),
-                    reason: e.to_string(),
-                },
-            })
+/// The file a recording writes for `path` in `mode`, opened, and the recording id it continues
+/// (a later segment's). A new file is created here, so that two writers cannot both claim it.
+fn claim(path: &Path, mode: FileMode) -> Result<(PathBuf, File, Option<String>), RecordError> {
+    let open = |p: &Path, new: bool| {
+        let mut o = std::fs::OpenOptions::new();
+        o.write(true);
+        if new {
+            o.create_new(true);
+        } else {
+            o.create(true).truncate(true);
+        }
+        o.open(p).map_err(|e| match e.kind() {
+            std::io::ErrorKind::AlreadyExists => RecordError::Exists { path: p.into() },
+            _ => RecordError::File {
+                path: p.into(),
+                reason: e.to_string(),
+            },
+        })
     };
     match mode {
-        FileMode::Replace => Ok((path.into(), None)),
+        FileMode::Replace => Ok((path.into(), open(path, false)?, None)),
         FileMode::New => {
             // A segment left beside it would join this recording's set.
             let segment = crate::segments::segment_path(path, 1);
             if segment.exists() && !path.exists() {
                 return Err(RecordError::Exists { path: segment });
             }
-            create_new(path).map(|()| (path.into(), None))
+            Ok((path.into(), open(path, true)?, None))
         }
         FileMode::NextSegment => {
             let set = crate::segments::segment_paths(path);
             let Some(first) = set.first() else {
-                return create_new(path).map(|()| (path.into(), None));
+                return Ok((path.into(), open(path, true)?, None));
             };
             let id = crate::inspect::recording_id(first).map_err(|e| RecordError::Segment {
                 path: path.into(),
                 reason: e.to_string(),
             })?;
             let next = crate::segments::segment_path(path, set.len());
-            create_new(&next)?;
-            Ok((next, Some(id)))
+            let file = open(&next, true)?;
+            Ok((next, file, Some(id)))
         }
     }
 }
@@ -356,9 +359,9 @@ impl Recorder {
         for s in sinks {
             match s {
                 Sink::File(path, mode) => {
-                    let (path, id) = claim(path, *mode)?;
+                    let (path, file, id) = claim(path, *mode)?;
                     recording_id = recording_id.or(id);
-                    let (sink, failure) = CheckedFile::create(&path)?;
+                    let (sink, failure) = CheckedFile::new(&path, file)?;
                     out.push(Box::new(sink));
                     files.push((path, failure));
                 }

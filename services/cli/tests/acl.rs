@@ -6,9 +6,8 @@
 //! themselves run their loop through it unhindered.
 #![allow(clippy::unwrap_used)]
 
-use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::sync::mpsc;
 use std::time::Duration;
 
@@ -16,7 +15,7 @@ use hwlv_protocol as proto;
 use hwlv_shells::net::{session_config, with_tls, Mode};
 
 mod common;
-use common::{free_port, Guard};
+use common::{free_port, start_router, Guard};
 
 fn deploy() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy")
@@ -50,31 +49,7 @@ fn secured_router(dir: &Path, port: u16) -> Guard {
         .replace("quic/0.0.0.0:7447", &format!("quic/127.0.0.1:{port}"));
     let file = dir.join("router.json5");
     std::fs::write(&file, config).unwrap();
-    let mut router = Guard(
-        Command::new(env!("CARGO_BIN_EXE_hwlv"))
-            .args(["router", "-c"])
-            .arg(&file)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    );
-    let mut line = String::new();
-    BufReader::new(router.0.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    if !line.contains(" up") {
-        let mut err = String::new();
-        router
-            .0
-            .stderr
-            .take()
-            .unwrap()
-            .read_to_string(&mut err)
-            .unwrap();
-        panic!("the router did not come up: {line} {err}");
-    }
-    router
+    start_router(&[std::ffi::OsStr::new("-c"), file.as_os_str()])
 }
 
 fn client(dir: &Path, port: u16, name: Option<&str>) -> zenoh::Config {

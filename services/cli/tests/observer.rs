@@ -9,7 +9,7 @@ mod common;
 use std::io::{BufRead, BufReader, Write};
 use std::process::{Command, Stdio};
 
-use common::{free_port, Guard};
+use common::{free_port, start_router, Guard};
 
 fn hwlv() -> Command {
     Command::new(env!("CARGO_BIN_EXE_hwlv"))
@@ -81,18 +81,7 @@ fn a_slow_observer_loses_samples_and_the_loop_keeps_its_pace() {
     std::fs::create_dir_all(&dir).unwrap();
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let mut router = Guard(
-        hwlv()
-            .args(["router", "--listen", &endpoint])
-            .stdout(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    );
-    let mut up = String::new();
-    BufReader::new(router.0.stdout.as_mut().unwrap())
-        .read_line(&mut up)
-        .unwrap();
-    assert!(up.contains("up"), "{up}");
+    let _router = start_router(&["--listen", &endpoint]);
     let wall = |r: &serde_json::Value| r["wall_time_s"].as_f64().unwrap();
     let alone: Vec<serde_json::Value> = (0..2).map(|_| run_loop(&dir, port)).collect();
 

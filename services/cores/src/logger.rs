@@ -231,12 +231,9 @@ impl<R: RecordSink> Logger<R> {
     /// recording's first write error if there was one.
     pub fn finish(mut self) -> LoggerCounts {
         if let Some(mut rec) = self.recorder.take().filter(|_| !self.failed) {
-            let (received, refused) = (
-                &self.counts.received,
-                self.counts.refused + self.counts.dropped,
-            );
+            let refused = self.counts.refused + self.counts.dropped;
             let closed = rec
-                .counts(self.last_sim_time_ns, received, refused)
+                .counts(self.last_sim_time_ns, &self.counts.received, refused)
                 .and_then(|()| rec.finish());
             if let Err(e) = closed {
                 self.fail(e);

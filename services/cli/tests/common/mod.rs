@@ -1,9 +1,10 @@
-//! What the process tests share: a child killed on drop, a free port, a child's stderr
-//! collected, and the planner's status watched through a router as any client could.
+//! What the process tests share: a child killed on drop, a free port, a router started, a
+//! child's stderr collected, and the planner's status watched through a router as any client
+//! could.
 #![allow(dead_code, clippy::unwrap_used)]
 
-use std::io::{BufRead, BufReader};
-use std::process::Child;
+use std::io::{BufRead, BufReader, Read};
+use std::process::{Child, Command, Stdio};
 use std::sync::{mpsc, Arc, Mutex};
 
 use hwlv_protocol as proto;
@@ -17,6 +18,35 @@ impl Drop for Guard {
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
+}
+
+/// `hwlv router ARGS`, once it says it is up (its stderr in the panic where it does not).
+pub fn start_router<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Guard {
+    let mut router = Guard(
+        Command::new(env!("CARGO_BIN_EXE_hwlv"))
+            .arg("router")
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let mut line = String::new();
+    BufReader::new(router.0.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    if !line.contains(" up") {
+        let mut err = String::new();
+        router
+            .0
+            .stderr
+            .take()
+            .unwrap()
+            .read_to_string(&mut err)
+            .unwrap();
+        panic!("the router did not come up: {line} {err}");
+    }
+    router
 }
 
 /// A loopback port free now, below Linux's ephemeral range (32768-60999). A port the OS hands
