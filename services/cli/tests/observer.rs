@@ -123,7 +123,8 @@ fn a_slow_observer_loses_samples_and_the_loop_keeps_its_pace() {
         median(alone.iter().map(wall).collect()),
         median(watched.iter().map(wall).collect()),
     );
-    // With publishers that wait for every receiver, the same observer made the run 9× slower.
+    // With every stream blocking for its slowest receiver, an observer of every key made the run
+    // 9× slower.
     assert!(
         w < 1.25 * a,
         "alone {a:.2} s, observed {w:.2} s of wall time"
